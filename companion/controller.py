@@ -1,0 +1,121 @@
+"""The virtual-spring IBVS controller (Ozawa & Chaumette, eq. 56), with consistent signs.
+
+Inputs, all in body FLU (x forward, y left, z up; thrust axis ``e = (0, 0, 1)``):
+
+* ``s``, ``s_star``: features ``[x_n, y_n, a_n, alpha]`` (m, m, m, rad), see
+  :mod:`companion.moments`;
+* ``P`` (4, 6): body Jacobian of ``s`` (:func:`companion.jacobian.body_jacobian`);
+* ``y``: unit gravity direction in the body (level: ``(0, 0, -1)``), from the
+  attitude or the accelerometer. **Not** the paper's eq. 43, which is another vector;
+* ``omega``: body rate (rad/s).
+
+Output: collective thrust ``tau1`` (N, along +z body) and body torque ``tau2``
+(N m, FLU)::
+
+    ds_h = (x_n - x_n*, y_n - y_n*),  ds_v = (a_n - a_n*, wrap(alpha - alpha*))
+    tau1 = e . (-P_sv1^T K_v ds_v) + m g / (-e^T y)
+    H_h  = m g P_sh1 (I + e e^T / (e^T y)^2) [y]x
+    tau2 = -P_sv2^T K_v ds_v - H_h^T ds_h + [y]x K (y - e_g) - gamma omega,  e_g = (0, 0, -1)
+
+Deviations from the printed paper, all checked in closed loop:
+
+* the signs of ``P_sh1`` / ``P_sv1`` (see :mod:`companion.jacobian`) and the
+  gravity direction ``y`` (eq. 43 is not it);
+* the printed spring ``K = 10 I`` is too weak above ~1.1 m: linearised, the
+  camera rotation feeds the tilt back positively with gain ``m g a_n`` (N m
+  per rad), so the tilt loop is stable only if ``k > m g a_n``. The Case 1
+  files use ``K = 100 I`` (``m g a_n = 48.6`` at 5.5 m);
+* ``-e^T y`` is floored at 0.1 (tilt beyond ~84 deg) so that the gravity
+  compensation stays finite; the paper leaves it unbounded.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.moments import wrap_alpha
+
+__all__ = ["VirtualSpringGains", "ControlOutput", "virtual_spring_control", "feature_error"]
+
+_MIN_COS_TILT = 0.1
+
+
+@dataclass(frozen=True)
+class VirtualSpringGains:
+    """Model and gains of eq. 56.
+
+    Attributes
+    ----------
+    mass_kg: vehicle mass used for gravity compensation (kg).
+    k_v: ``K_v`` diagonal: (N per m of ``a_n`` error, N m per rad of ``alpha`` error).
+    k_spring: ``K`` diagonal of the virtual spring on the gravity direction (N m).
+    gamma: rotational damping (N m s / rad).
+    gravity_m_s2: gravitational acceleration (m/s^2).
+    """
+
+    mass_kg: float
+    k_v: tuple[float, float] = (1.0, 1.0)
+    k_spring: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    gamma: float = 1.5
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        if not self.mass_kg > 0:
+            raise ValueError(f"mass_kg must be > 0, got {self.mass_kg}")
+        if len(self.k_v) != 2 or len(self.k_spring) != 3:
+            raise ValueError("k_v needs 2 values and k_spring 3 values")
+        if min(self.k_v) < 0 or min(self.k_spring) < 0 or self.gamma < 0:
+            raise ValueError("gains must be non-negative")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Collective thrust (N, +z body FLU) and body torque (N m, FLU)."""
+
+    thrust_n: float
+    torque_nm: np.ndarray = field(repr=True)
+
+
+def feature_error(s: np.ndarray, s_star: np.ndarray) -> np.ndarray:
+    """``s - s*`` (4,) with the orientation difference wrapped to (-pi/2, pi/2]."""
+    ds = np.asarray(s, dtype=float) - np.asarray(s_star, dtype=float)
+    ds[3] = wrap_alpha(float(ds[3]))
+    return ds
+
+
+def virtual_spring_control(
+    s: np.ndarray,
+    jacobian: np.ndarray,
+    s_star: np.ndarray,
+    gravity_dir_flu: np.ndarray,
+    omega_flu_rad_s: np.ndarray,
+    gains: VirtualSpringGains,
+) -> ControlOutput:
+    """Thrust (N) and torque (N m, FLU) of eq. 56; see the module docstring.
+
+    At ``s = s*``, level and at rest it returns ``(m g, 0)``.
+    """
+    ds = feature_error(s, s_star)
+    P = jacobian
+    yx, yy, yz = (float(v) for v in gravity_dir_flu)
+    m_g = gains.mass_kg * gains.gravity_m_s2
+    kv_ds_v = np.array([gains.k_v[0] * ds[2], gains.k_v[1] * ds[3]])
+
+    cos_tilt = max(-yz, _MIN_COS_TILT)
+    thrust = -float(P[2:4, 2] @ kv_ds_v) + m_g / cos_tilt
+
+    # H_h = m g P_sh1 diag(1, 1, 1 + 1/(e^T y)^2) [y]x, written out (no np.cross / skew alloc).
+    skew_y = np.array([[0.0, -yz, yy], [yz, 0.0, -yx], [-yy, yx, 0.0]])
+    weight = np.array([1.0, 1.0, 1.0 + 1.0 / (cos_tilt * cos_tilt)])
+    h_h = m_g * (P[0:2, 0:3] * weight) @ skew_y
+    spring = np.asarray(gains.k_spring) * np.array([yx, yy, yz + 1.0])
+
+    torque = (
+        -P[2:4, 3:6].T @ kv_ds_v
+        - h_h.T @ ds[0:2]
+        + skew_y @ spring
+        - gains.gamma * np.asarray(omega_flu_rad_s, dtype=float)
+    )
+    return ControlOutput(thrust_n=thrust, torque_nm=torque)

@@ -1,0 +1,120 @@
+"""Rotations: unit quaternions, rotation matrices and skew matrices.
+
+Conventions used everywhere in this project:
+
+* Quaternions are Hamilton, scalar first ``q = (w, x, y, z)``.
+* A vehicle attitude quaternion ``q`` rotates body FLU vectors into the world
+  frame (x, y level, z up): ``v_world = R(q) @ v_body``.
+* Angular rates ``omega`` are body FLU in rad/s.
+
+These are pure numpy functions; none allocates more than a 3x3 matrix, and
+none calls ``np.cross`` (it costs ~15 us per call, too slow for a 1 kHz loop).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "skew",
+    "quat_to_matrix",
+    "quat_multiply",
+    "quat_normalize",
+    "quat_from_axis_angle",
+    "quat_from_euler",
+    "quat_integrate",
+    "yaw_of",
+    "tilt_of",
+    "gravity_direction",
+]
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """Return the 3x3 matrix ``[a]x`` with ``[a]x @ b == a x b``."""
+    return np.array(
+        [[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]], dtype=float
+    )
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the unit quaternion ``q = (w, x, y, z)`` (body -> world)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product ``p * q`` (apply ``q`` first, then ``p``)."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return np.array(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """``q / |q|`` with the scalar part made non-negative."""
+    q = np.asarray(q, dtype=float)
+    q = q / math.sqrt(float(q @ q))
+    return -q if q[0] < 0 else q
+
+
+def quat_from_axis_angle(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Quaternion of a rotation by ``angle_rad`` about the unit vector ``axis``."""
+    axis = np.asarray(axis, dtype=float)
+    half = 0.5 * angle_rad
+    return np.concatenate(([math.cos(half)], math.sin(half) * axis))
+
+
+def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Quaternion of ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (FLU body, z-up world)."""
+    qz = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), yaw_rad)
+    qy = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), pitch_rad)
+    qx = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), roll_rad)
+    return quat_multiply(qz, quat_multiply(qy, qx))
+
+
+def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndarray:
+    """Attitude after turning at the constant body rate ``omega_flu`` (rad/s) for ``dt_s``.
+
+    Uses the exact exponential map, so a constant rate about one axis is
+    integrated without error; the result is renormalised.
+    """
+    rate = math.sqrt(float(omega_flu @ omega_flu))
+    angle = rate * dt_s
+    if angle < 1e-12:
+        dq = np.array([1.0, 0.5 * dt_s * omega_flu[0], 0.5 * dt_s * omega_flu[1], 0.5 * dt_s * omega_flu[2]])
+    else:
+        dq = quat_from_axis_angle(omega_flu / rate, angle)
+    return quat_normalize(quat_multiply(q, dq))
+
+
+def yaw_of(q: np.ndarray) -> float:
+    """Heading (rad, counter-clockwise about world z-up from world x) of the body x axis."""
+    w, x, y, z = q
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def tilt_of(q: np.ndarray) -> float:
+    """Angle (rad) between the body z axis and world up."""
+    w, x, y, z = q
+    cos_tilt = 1 - 2 * (x * x + y * y)
+    return math.acos(max(-1.0, min(1.0, cos_tilt)))
+
+
+def gravity_direction(q: np.ndarray) -> np.ndarray:
+    """Unit gravity direction in body FLU, ``y = R(q)^T (0, 0, -1)``; level gives (0, 0, -1)."""
+    w, x, y, z = q
+    return -np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])

@@ -1,0 +1,49 @@
+"""Inertial sensors: gyroscope and accelerometer (body FLU), with seeded white noise.
+
+The accelerometer measures specific force ``R^T (a - g)`` (m/s^2, FLU; level at
+rest: ``(0, 0, +9.81)``); the gyroscope the body rate (rad/s, FLU). Noise is
+white Gaussian with the given standard deviations, plus a constant gyro bias.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ImuNoise", "ImuSample", "Imu"]
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Standard deviations: gyro (rad/s), accel (m/s^2); constant gyro bias (rad/s, FLU)."""
+
+    gyro_rad_s: float = 0.0
+    accel_m_s2: float = 0.0
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU reading: gyro (rad/s, FLU), specific force (m/s^2, FLU)."""
+
+    gyro_rad_s: np.ndarray
+    accel_m_s2: np.ndarray
+
+
+class Imu:
+    """Adds seeded noise to true rate and specific force."""
+
+    def __init__(self, noise: ImuNoise = ImuNoise(), seed: int = 0):
+        self.noise = noise
+        self._rng = np.random.default_rng(seed)
+
+    def sample(self, omega_flu_rad_s: np.ndarray, specific_force_flu_m_s2: np.ndarray) -> ImuSample:
+        n = self.noise
+        gyro = np.asarray(omega_flu_rad_s, dtype=float) + np.asarray(n.gyro_bias_rad_s)
+        accel = np.asarray(specific_force_flu_m_s2, dtype=float).copy()
+        if n.gyro_rad_s > 0:
+            gyro = gyro + self._rng.normal(0.0, n.gyro_rad_s, 3)
+        if n.accel_m_s2 > 0:
+            accel = accel + self._rng.normal(0.0, n.accel_m_s2, 3)
+        return ImuSample(gyro, accel)

@@ -1,0 +1,69 @@
+"""Four-rotor allocation of the paper's eq. 65 with per-rotor thrust limits.
+
+Rotors in '+' layout, body FLU: 1 front (+x), 2 left (+y), 3 back (-x),
+4 right (-y), all thrusting along +z body. Each rotor i gives thrust ``f_i``
+(N) and the wrench rows of eq. 65::
+
+    u = (T, tau_x, tau_y, tau_z) = M^T f,   M = [[1,  0, -l,  k],
+                                                 [1,  l,  0, -k],
+                                                 [1,  0,  l,  k],
+                                                 [1, -l,  0, -k]]
+
+with arm ``l`` (m) and torque ratio ``k`` (m). The demanded wrench is mapped
+to rotor thrusts with ``f = M^-T u``, each clamped to ``[f_min, f_max]``
+(plain per-rotor clipping, no attitude priority), and the wrench the rotors
+really produce is returned.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RotorLimits", "Mixer"]
+
+
+@dataclass(frozen=True)
+class RotorLimits:
+    """Per-rotor thrust range (N). The paper models none: use ``-inf, inf`` for that."""
+
+    min_n: float = 0.0
+    max_n: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not self.min_n < self.max_n:
+            raise ValueError(f"rotor thrust min {self.min_n} must be below max {self.max_n}")
+
+
+class Mixer:
+    """Wrench (N, N m FLU) <-> rotor thrusts (N) for the '+' quadrotor of eq. 65."""
+
+    def __init__(self, arm_m: float = 0.30, torque_ratio_m: float = 0.0158, limits: RotorLimits = RotorLimits()):
+        l, k = arm_m, torque_ratio_m
+        self.allocation = np.array([[1, 0, -l, k], [1, l, 0, -k], [1, 0, l, k], [1, -l, 0, -k]], dtype=float)
+        self._inverse = np.linalg.inv(self.allocation.T)
+        self.limits = limits
+
+    def rotor_thrusts(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
+        wrench = np.array([thrust_n, torque_nm[0], torque_nm[1], torque_nm[2]])
+        demanded = self._inverse @ wrench
+        clamped = np.clip(demanded, self.limits.min_n, self.limits.max_n)
+        return clamped, bool(np.any(clamped != demanded))
+
+    def wrench(self, rotor_thrusts_n: np.ndarray) -> tuple[float, np.ndarray]:
+        """Collective thrust (N) and torque (N m, FLU) of the given rotor thrusts."""
+        u = self.allocation.T @ rotor_thrusts_n
+        return float(u[0]), u[1:]
+
+    def realise(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[float, np.ndarray, bool]:
+        """The wrench the rotors actually produce for a demand, and the saturation flag."""
+        rotors, saturated = self.rotor_thrusts(thrust_n, torque_nm)
+        thrust, torque = self.wrench(rotors)
+        return thrust, torque, saturated
+
+    @property
+    def unlimited(self) -> bool:
+        return math.isinf(self.limits.min_n) and math.isinf(self.limits.max_n)
