@@ -4,6 +4,9 @@ A case file has the tables ``[case]``, ``[start]``, ``[goal]``, ``[vehicle]``,
 ``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, ``[controller]`` and
 ``[timing]``; every key is checked (unknown keys are errors) and every unit is
 in its name. Poses are world frame (x, y level, z up, m) with yaw in rad.
+
+A case may start from another one: ``[case] base = "case1.toml"`` (a path
+relative to the file) loads that case first and overrides it key by key.
 """
 
 from __future__ import annotations
@@ -28,10 +31,13 @@ _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", 
 
 @dataclass(frozen=True)
 class CaseInfo:
+    """Name, description, simulated duration (s), noise seed, optional base case file."""
+
     name: str = "unnamed"
     description: str = ""
     duration_s: float = 30.0
     seed: int = 0
+    base: str = ""
 
 
 @dataclass(frozen=True)
@@ -149,6 +155,29 @@ def case_from_dict(data: dict, source: str = "") -> Case:
     )
 
 
+def _merge(base: dict, override: dict) -> dict:
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for section, table in override.items():
+        if isinstance(table, dict) and isinstance(out.get(section), dict):
+            out[section].update(table)
+        else:
+            out[section] = table
+    return out
+
+
+def _load_with_bases(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    path = path.resolve()
+    if path in seen:
+        raise ConfigError(f"{path}: base cases form a cycle")
+    data = load_toml(path)
+    base = data.get("case", {}).get("base", "")
+    if not base:
+        return data
+    merged = _merge(_load_with_bases(path.parent / base, seen + (path,)), data)
+    merged["case"].pop("base", None)
+    return merged
+
+
 def load_case(path: str | Path) -> Case:
-    """Load and validate a case file."""
-    return case_from_dict(load_toml(path), str(path))
+    """Load and validate a case file (following ``[case] base``)."""
+    return case_from_dict(_load_with_bases(Path(path)), str(path))

@@ -15,7 +15,7 @@ Deterministic for a given case (seeded noise).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from companion.controller import virtual_spring_control
 from companion.jacobian import body_jacobian
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
-from companion.rotations import gravity_direction, tilt_of, yaw_of
+from companion.rotations import gravity_direction
 from sitl_plant.case import Case
 from sitl_plant.mixer import Mixer, RotorLimits
 from sitl_plant.rigid_body import RigidBodyState, step
@@ -35,16 +35,17 @@ __all__ = ["Trajectory", "simulate"]
 class Trajectory:
     """Recorded run. Rows are samples at ``time_s``; frames are in the world z-up frame.
 
-    position_m (N, 3), yaw_rad (N,), tilt_rad (N,), features (N, 4) (held
+    position_m (N, 3), quat (N, 4) body FLU -> world, features (N, 4) (held
     values), thrust_n (N,), torque_nm (N, 3, FLU, as realised), saturated (N,)
     bool; image_time_s (M,) and image_points (M, n, 2) normalized points of the
-    frames used; s_star (4,); goal position (3,) and yaw; frames_dropped.
+    frames used; s_star (4,); goal position (3,) and yaw; frames_taken,
+    frames_dropped; diverged (the run was stopped: non-finite state, below
+    ground or beyond 1 km).
     """
 
     time_s: np.ndarray
     position_m: np.ndarray
-    yaw_rad: np.ndarray
-    tilt_rad: np.ndarray
+    quat: np.ndarray
     features: np.ndarray
     thrust_n: np.ndarray
     torque_nm: np.ndarray
@@ -54,8 +55,29 @@ class Trajectory:
     s_star: np.ndarray
     goal_position_m: np.ndarray
     goal_yaw_rad: float
+    control_steps: int
+    frames_taken: int
     frames_dropped: int
     diverged: bool
+
+    @property
+    def euler_rad(self) -> np.ndarray:
+        """(N, 3) roll, pitch, yaw (rad) of the z-y-x convention (FLU body, z-up world)."""
+        w, x, y, z = self.quat.T
+        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return np.column_stack([roll, pitch, yaw])
+
+    @property
+    def yaw_rad(self) -> np.ndarray:
+        return self.euler_rad[:, 2]
+
+    @property
+    def tilt_rad(self) -> np.ndarray:
+        """(N,) angle between body z and world up (rad)."""
+        x, y = self.quat[:, 1], self.quat[:, 2]
+        return np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0))
 
     @property
     def position_error_m(self) -> np.ndarray:
@@ -86,14 +108,15 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
     offset = np.asarray(case.camera.offset_flu_m)
     state = RigidBodyState.at_rest(case.start.position_m, case.start.quat)
 
-    rec = {k: [] for k in ("t", "p", "yaw", "tilt", "s", "thrust", "torque", "sat")}
+    rec = {k: [] for k in ("t", "p", "q", "s", "thrust", "torque", "sat")}
     img_t, img_pts = [], []
     features = jacobian = None
-    dropped = 0
+    taken = dropped = done = 0
     diverged = False
     for k in range(steps):
         t = k * dt
         if k % image_every == 0:
+            taken += 1
             pixels = case.camera.observe(landmarks, state.position_m, state.quat, case.sensing.noise_px, rng)
             if np.all(case.camera.in_view(pixels)):
                 pts = case.camera.to_normalized(pixels)
@@ -117,14 +140,14 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
         if k % case.timing.record_every == 0:
             rec["t"].append(t)
             rec["p"].append(state.position_m)
-            rec["yaw"].append(yaw_of(state.quat))
-            rec["tilt"].append(tilt_of(state.quat))
+            rec["q"].append(state.quat)
             rec["s"].append(features)
             rec["thrust"].append(thrust)
             rec["torque"].append(torque)
             rec["sat"].append(saturated)
         for _ in range(substeps):
             state = step(state, case.vehicle, thrust, torque, h)
+        done += 1
         if not np.all(np.isfinite(state.position_m)) or state.position_m[2] < -1.0 or abs(state.position_m).max() > 1e3:
             diverged = True
             break
@@ -134,8 +157,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
     return Trajectory(
         time_s=np.array(rec["t"]),
         position_m=np.array(rec["p"]),
-        yaw_rad=np.array(rec["yaw"]),
-        tilt_rad=np.array(rec["tilt"]),
+        quat=np.array(rec["q"]),
         features=np.array(rec["s"]),
         thrust_n=np.array(rec["thrust"]),
         torque_nm=np.array(rec["torque"]),
@@ -145,6 +167,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
         s_star=desired.s_star,
         goal_position_m=np.array(case.goal.position_m),
         goal_yaw_rad=case.goal.yaw_rad,
+        control_steps=done,
+        frames_taken=taken,
         frames_dropped=dropped,
         diverged=diverged,
     )

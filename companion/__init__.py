@@ -1,0 +1,1 @@
+"""IBVS companion: image-moment features and the virtual-spring controller (pure core)."""

@@ -1,0 +1,1 @@
+"""SITL plant: quadrotor dynamics, sensors and the in-process closed loop."""

@@ -1,0 +1,62 @@
+"""Case files: all of Table 2 loads, bases merge, bad files give clear errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.tomlconfig import ConfigError
+from sitl_plant.case import load_case
+from tests.conftest import CASES
+
+
+@pytest.mark.parametrize("n", range(1, 8))
+def test_every_paper_case_loads_and_sees_all_landmarks_at_start_and_goal(n):
+    case = load_case(CASES / f"case{n}.toml")
+    assert case.info.name == f"case{n}"
+    for pose in (case.start, case.goal):
+        px = case.camera.observe(case.landmarks.array, np.array(pose.position_m), pose.quat)
+        assert case.camera.in_view(px).all()
+
+
+def test_desired_features_make_a_n_the_goal_height(case1):
+    desired = case1.desired_features()
+    assert desired.s_star[2] == pytest.approx(0.5)
+    assert desired.z_star_m == pytest.approx(0.5)
+
+
+def test_base_case_is_overridden_key_by_key():
+    case4 = load_case(CASES / "case4.toml")
+    assert case4.vehicle.d1_kg_m == 1.0 and case4.controller.gamma == 0.0
+    assert case4.sensing.image_period_s == 0.010
+    assert case4.vehicle.mass_kg == 0.9 and case4.controller.k_spring == (100.0, 100.0, 100.0)
+    assert math.isinf(case4.rotors.max_thrust_n)
+
+
+def _write(tmp_path, text):
+    path = tmp_path / "bad.toml"
+    path.write_text(f'[case]\nbase = "{CASES / "case1.toml"}"\n' + text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[vehicle]\nmass = 1.0\n", r"\[vehicle\] unknown key"),
+        ("[vehicel]\nmass_kg = 1.0\n", "unknown section"),
+        ('[vehicle]\nmass_kg = "heavy"\n', r"\[vehicle\] mass_kg: expected a number"),
+        ("[vehicle]\nmass_kg = -1.0\n", r"\[vehicle\].*mass"),
+        ("[camera]\noffset_flu_m = [0.0, 0.0]\n", "expected 3 values"),
+        ("[sensing]\nnoise_px = nan\n", "NaN"),
+        ("[landmarks]\npoints_m = [[0.0, 0.0, 0.0]]\n", "at least 3 landmarks"),
+        ("[timing = 3\n", "invalid TOML"),
+    ],
+)
+def test_bad_case_files_raise_config_error_naming_the_key(tmp_path, text, message):
+    with pytest.raises(ConfigError, match=message):
+        load_case(_write(tmp_path, text))
+
+
+def test_missing_file_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_case(tmp_path / "nope.toml")

@@ -1,0 +1,66 @@
+"""In-process closed loop on the paper's Case 1, and the stability condition k > m g a_n."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from sitl_plant.case import Pose
+from sitl_plant.closed_loop import simulate
+
+
+def _with_spring(case, k, duration_s=None):
+    info = case.info if duration_s is None else dataclasses.replace(case.info, duration_s=duration_s)
+    return dataclasses.replace(case, controller=dataclasses.replace(case.controller, k_spring=(k, k, k)), info=info)
+
+
+@pytest.fixture(scope="module")
+def case1_run(case1):
+    return simulate(case1)
+
+
+def test_case1_from_point_b_reaches_5cm_and_yaw_by_20s(case1_run):
+    run = case1_run
+    after = run.time_s >= 20.0
+    assert not run.diverged and run.frames_dropped == 0
+    assert run.position_error_m[after].max() <= 0.05
+    assert np.abs(run.yaw_error_rad[after]).max() <= 0.02
+
+
+def test_case1_features_converge_to_the_taught_view(case1_run):
+    last = case1_run.time_s >= case1_run.time_s[-1] - 5.0
+    assert np.abs(case1_run.feature_error[last]).max() < 0.05
+
+
+def test_hover_at_the_goal_stays_put(case1):
+    case = dataclasses.replace(case1, start=case1.goal, info=dataclasses.replace(case1.info, duration_s=10.0))
+    run = simulate(case)
+    assert run.position_error_m.max() < 1e-3
+    assert np.abs(run.yaw_error_rad).max() < 1e-3
+
+
+def test_printed_spring_k10_tips_over_from_point_b(case1):
+    # m g a_n = 0.9 * 9.81 * 5.5 = 48.6 N m > 10: the camera's positive tilt feedback wins.
+    run = simulate(_with_spring(case1, 10.0, duration_s=15.0))
+    assert run.tilt_rad.max() > 1.2
+    assert run.frames_dropped > 0
+    assert run.position_error_m[-1] > 1.0
+
+
+@pytest.mark.parametrize("k", [55.0, 100.0])
+def test_spring_above_m_g_a_n_converges_from_point_b(case1, k):
+    assert k > 0.9 * 9.81 * 5.5
+    run = simulate(_with_spring(case1, k))
+    assert not run.diverged
+    assert run.position_error_m[-1] <= 0.05
+    assert run.tilt_rad.max() < 0.8
+
+
+def test_printed_spring_k10_oscillates_even_near_point_a(case1):
+    # k = 10 > m g a_n = 4.4 at 0.5 m, yet with the 33 ms image period and d1 = 10 kg/m the lateral
+    # loop (about 0.6 Hz) grows instead of settling: no convergence even from 7 cm.
+    case = dataclasses.replace(_with_spring(case1, 10.0, duration_s=30.0), start=Pose((0.05, 0.05, 0.5), 0.1))
+    run = simulate(case)
+    late = run.time_s >= 20.0
+    assert run.position_error_m[late].min() < 0.3
+    assert np.ptp(run.position_m[late, 0]) > 0.15

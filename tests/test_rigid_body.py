@@ -1,0 +1,147 @@
+"""Quadrotor rigid body, rotor mixer and IMU against analytic motion."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.rotations import quat_from_euler, quat_to_matrix, tilt_of
+from sitl_plant.imu import Imu, ImuNoise
+from sitl_plant.mixer import Mixer, RotorLimits
+from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, energy, specific_force, step
+
+PAPER = RigidBodyParams()  # m = 0.9, I = diag(1.2, 1.2, 2.0)e-3, d1 = 10, d2 = 0.5
+DT = 1e-3
+
+
+def _run(state, params, thrust, torque, seconds, dt=DT):
+    for _ in range(int(round(seconds / dt))):
+        state = step(state, params, thrust, np.asarray(torque, dtype=float), dt)
+    return state
+
+
+def test_hover_holds_for_ten_seconds():
+    start = RigidBodyState.at_rest((0.0, 0.0, 0.5), quat_from_euler(0, 0, 0.7))
+    end = _run(start, PAPER, PAPER.mass_kg * PAPER.gravity_m_s2, np.zeros(3), 10.0)
+    assert np.linalg.norm(end.position_m - start.position_m) < 1e-3
+    assert np.linalg.norm(end.omega_rad_s) < 1e-12
+
+
+def test_free_fall_without_drag_is_exact():
+    params = RigidBodyParams(d1_kg_m=0.0)
+    end = _run(RigidBodyState.at_rest((0.0, 0.0, 100.0)), params, 0.0, np.zeros(3), 2.0)
+    assert end.position_m[2] == pytest.approx(100.0 - 0.5 * 9.81 * 4.0, abs=1e-9)
+    assert end.velocity_m_s[2] == pytest.approx(-9.81 * 2.0, abs=1e-9)
+
+
+def test_free_fall_with_drag_reaches_terminal_speed():
+    end = _run(RigidBodyState.at_rest((0.0, 0.0, 100.0)), PAPER, 0.0, np.zeros(3), 5.0)
+    assert -end.velocity_m_s[2] == pytest.approx(math.sqrt(0.9 * 9.81 / 10.0), rel=1e-3)
+
+
+def test_small_torque_step_matches_analytic_response():
+    params = RigidBodyParams(d2_kg_m2=0.0)
+    torque = 1e-4  # N m about x
+    t = 0.2
+    end = _run(RigidBodyState.at_rest((0, 0, 1.0)), params, 0.0, (torque, 0.0, 0.0), t)
+    inertia = params.inertia_kg_m2[0]
+    assert end.omega_rad_s[0] == pytest.approx(torque / inertia * t, rel=1e-9)
+    assert tilt_of(end.quat) == pytest.approx(0.5 * torque / inertia * t * t, rel=1e-9)
+
+
+def test_rate_under_quadratic_drag_settles_at_analytic_speed():
+    torque = 0.02  # N m about z: d2 w^2 = torque
+    end = _run(RigidBodyState.at_rest((0, 0, 1.0)), PAPER, 0.0, (0.0, 0.0, torque), 0.5)
+    assert end.omega_rad_s[2] == pytest.approx(math.sqrt(torque / PAPER.d2_kg_m2), rel=1e-6)
+
+
+def test_stiff_rotational_drag_does_not_diverge_at_1ms():
+    state = RigidBodyState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.array([80.0, -60.0, 40.0]))
+    previous = np.abs(state.omega_rad_s)
+    for _ in range(200):
+        state = step(state, PAPER, 0.0, np.zeros(3), DT)
+        now = np.abs(state.omega_rad_s)
+        assert np.all(now <= previous + 1e-12)
+        previous = now
+    assert np.all(np.isfinite(state.omega_rad_s)) and np.abs(state.omega_rad_s).max() < 1.0
+    # the explicit Euler step of the same drag blows up: w' = w - dt d2/I |w| w
+    w = 80.0
+    w = w - DT * PAPER.d2_kg_m2 / 1.2e-3 * abs(w) * w
+    assert abs(w) > 80.0
+
+
+def test_quaternion_stays_unit_under_tumbling():
+    rng = np.random.default_rng(0)
+    state = RigidBodyState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), rng.normal(0, 5, 3))
+    for _ in range(5000):
+        state = step(state, PAPER, 9.0, rng.normal(0, 0.01, 3), DT)
+        assert abs(np.linalg.norm(state.quat) - 1.0) < 1e-12
+
+
+def test_energy_only_decreases_under_drag():
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        state = RigidBodyState(
+            np.array([0, 0, 10.0]), rng.normal(0, 3, 3), quat_from_euler(*rng.uniform(-1, 1, 3)), rng.normal(0, 10, 3)
+        )
+        e_prev = energy(state, PAPER)
+        for _ in range(2000):
+            state = step(state, PAPER, 0.0, np.zeros(3), DT)
+            e_now = energy(state, PAPER)
+            assert e_now <= e_prev + 1e-12
+            e_prev = e_now
+
+
+def test_specific_force_reads_gravity_reaction_at_hover_and_zero_in_free_fall():
+    q = quat_from_euler(0.1, -0.2, 0.5)
+    hover_thrust = PAPER.mass_kg * PAPER.gravity_m_s2
+    before = RigidBodyState.at_rest((0, 0, 1.0), q)
+    # tilted with thrust along body z: specific force is thrust / m along body z
+    after = step(before, RigidBodyParams(d1_kg_m=0.0), hover_thrust, np.zeros(3), DT)
+    np.testing.assert_allclose(specific_force(before, after, PAPER, DT), [0, 0, 9.81], atol=1e-9)
+    after = step(before, RigidBodyParams(d1_kg_m=0.0), 0.0, np.zeros(3), DT)
+    np.testing.assert_allclose(specific_force(before, after, PAPER, DT), 0.0, atol=1e-9)
+
+
+def test_mixer_round_trip_and_rotor_layout():
+    mixer = Mixer(0.3, 0.0158, RotorLimits(-math.inf, math.inf))
+    rotors, saturated = mixer.rotor_thrusts(8.0, np.array([0.1, -0.2, 0.01]))
+    assert not saturated
+    thrust, torque = mixer.wrench(rotors)
+    assert thrust == pytest.approx(8.0)
+    np.testing.assert_allclose(torque, [0.1, -0.2, 0.01], atol=1e-12)
+    # positive pitch torque (about body y, left) comes from the back rotor 3 pushing harder
+    rotors, _ = mixer.rotor_thrusts(8.0, np.array([0.0, 0.3, 0.0]))
+    assert rotors[2] > rotors[0]
+    # torque of each rotor is r x f: rotor 2 sits at +y and rolls about +x
+    np.testing.assert_allclose(mixer.wrench(np.array([0.0, 1.0, 0.0, 0.0]))[1], [0.3, 0.0, -0.0158])
+
+
+def test_mixer_saturates_per_rotor_and_reports_it():
+    mixer = Mixer(0.3, 0.0158, RotorLimits(0.0, 4.0))
+    thrust, torque, saturated = mixer.realise(8.0, np.array([0.0, 2.0, 0.0]))
+    assert saturated
+    rotors, _ = mixer.rotor_thrusts(8.0, np.array([0.0, 2.0, 0.0]))
+    assert rotors.min() == 0.0 and rotors.max() == 4.0
+    assert torque[1] < 2.0
+    with pytest.raises(ValueError):
+        RotorLimits(5.0, 1.0)
+
+
+def test_imu_noise_is_seeded_and_unbiased_without_bias():
+    noise = ImuNoise(gyro_rad_s=0.01, accel_m_s2=0.1)
+    a = [Imu(noise, seed=4).sample(np.zeros(3), np.array([0, 0, 9.81])) for _ in range(2)]
+    np.testing.assert_array_equal(a[0].gyro_rad_s, a[1].gyro_rad_s)
+    imu = Imu(noise, seed=5)
+    samples = np.array([imu.sample(np.zeros(3), np.array([0, 0, 9.81])).accel_m_s2 for _ in range(4000)])
+    np.testing.assert_allclose(samples.mean(axis=0), [0, 0, 9.81], atol=0.01)
+    assert samples[:, 0].std() == pytest.approx(0.1, rel=0.05)
+    biased = Imu(ImuNoise(gyro_bias_rad_s=(0.01, 0.0, -0.02))).sample(np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(biased.gyro_rad_s, [0.01, 0.0, -0.02])
+
+
+def test_gravity_direction_matches_rotation_matrix():
+    from companion.rotations import gravity_direction
+
+    q = quat_from_euler(0.3, -0.4, 1.0)
+    np.testing.assert_allclose(gravity_direction(q), quat_to_matrix(q).T @ [0, 0, -1.0], atol=1e-15)
