@@ -1,0 +1,50 @@
+"""Per-call cost of the 1 kHz core (run: ``pytest benchmarks --benchmark-enable``).
+
+The control loop has 1000 us per step; these measure the pieces it calls.
+"""
+
+import numpy as np
+import pytest
+
+from companion.controller import VirtualSpringGains, virtual_spring_control
+from companion.jacobian import body_jacobian
+from companion.moments import Moments, features_from_moments, interaction_from_moments
+from companion.rotations import gravity_direction, quat_from_euler
+from sitl_plant.mixer import Mixer
+from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, step
+
+POINTS = np.array([[0.10, 0.07], [-0.05, 0.11], [-0.12, -0.04], [0.08, -0.09]])
+GAINS = VirtualSpringGains(mass_kg=0.9)
+
+
+@pytest.fixture
+def view():
+    m = Moments.from_points(POINTS)
+    s = features_from_moments(m, 1.0, 0.2374)
+    P = body_jacobian(interaction_from_moments(m, 1.0, 0.2374))
+    return s, P
+
+
+def test_features_and_jacobian_per_frame(benchmark):
+    def frame():
+        m = Moments.from_points(POINTS)
+        return features_from_moments(m, 1.0, 0.2374), body_jacobian(interaction_from_moments(m, 1.0, 0.2374))
+
+    benchmark(frame)
+
+
+def test_controller_step(benchmark, view):
+    s, P = view
+    y = gravity_direction(quat_from_euler(0.1, -0.05, 0.3))
+    benchmark(virtual_spring_control, s, P, s * 0.9, y, np.array([0.1, 0.2, -0.1]), GAINS)
+
+
+def test_plant_step_with_mixer(benchmark):
+    state = RigidBodyState.at_rest((0, 0, 1.0), quat_from_euler(0.1, 0.0, 0.2))
+    params, mixer = RigidBodyParams(), Mixer()
+
+    def one():
+        thrust, torque, _ = mixer.realise(8.8, np.array([0.01, -0.02, 0.001]))
+        return step(state, params, thrust, torque, 1e-3)
+
+    benchmark(one)
