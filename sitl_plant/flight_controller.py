@@ -1,0 +1,250 @@
+"""The emulated flight controller of the plant: modes, arming, offboard rules, inner loops.
+
+Pure logic, no I/O: the MAVLink adapter turns messages into calls here and
+sends back what it returns. Frames: body FLU, world ENU (z up); setpoints
+arrive already converted from FRD/NED by the adapter.
+
+Modes (PX4's custom-mode numbers, so a companion uses the same requests for
+this plant and for PX4): STABILIZED (main 7, the start mode; armed it holds
+level with a vertical-speed-zero thrust loop), OFFBOARD (main 6), AUTO_LAND
+(main 4, sub 6; also the failsafe).
+
+Actuation models, so a companion can invert them exactly:
+
+* thrust: ``T = thrust_norm * thrust_max_n`` (N), ``thrust_norm`` in [0, 1];
+* rate loop (body rates + thrust): ``tau = rate_gain (rate_sp - gyro)`` per
+  FLU axis (N m), with ``gyro`` the rate sent in that step's HIGHRES_IMU. A
+  torque ``tau`` is therefore flown exactly by ``rate_sp = gyro + tau / rate_gain``;
+* attitude + thrust: ``rate_sp = attitude_gain * e`` (1/s) with ``e`` the
+  rotation vector from the attitude to the setpoint (body), then the rate loop;
+* direct torque (SET_ACTUATOR_CONTROL_TARGET group 0): ``tau = u * torque_max_nm``
+  per FRD axis, ``u`` in [-1, 1].
+
+Offboard rules (PX4's): OFFBOARD is refused unless setpoints have streamed
+at more than ``offboard_min_rate_hz`` for at least ``offboard_min_stream_s``;
+setpoints move nothing while disarmed; in OFFBOARD, no setpoint for
+``offboard_loss_timeout_s`` is a failsafe: AUTO_LAND (level, descend at
+``land_speed_m_s``), disarmed on touchdown.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from companion.rotations import quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
+
+__all__ = [
+    "Mode",
+    "FcParams",
+    "RateSetpoint",
+    "AttitudeSetpoint",
+    "TorqueSetpoint",
+    "CommandResult",
+    "FlightController",
+    "PX4_MAIN_MODE",
+]
+
+
+class Mode(Enum):
+    STABILIZED = "STABILIZED"
+    OFFBOARD = "OFFBOARD"
+    AUTO_LAND = "AUTO_LAND"
+
+
+PX4_MAIN_MODE = {Mode.STABILIZED: (7, 0), Mode.OFFBOARD: (6, 0), Mode.AUTO_LAND: (4, 6)}
+"""PX4 custom mode (main, sub) of each mode; custom_mode = main << 16 | sub << 24."""
+
+
+@dataclass
+class FcParams:
+    """Flight-controller parameters (mutable: the MAVLink parameter protocol sets them)."""
+
+    thrust_max_n: float = 24.0
+    torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
+    rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
+    attitude_gain_1_s: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    vz_gain_1_s: float = 3.0
+    vz_integral_1_s2: float = 2.0
+    land_speed_m_s: float = 0.5
+    offboard_loss_timeout_s: float = 1.0
+    offboard_min_rate_hz: float = 2.0
+    offboard_min_stream_s: float = 1.0
+    mass_kg: float = 0.9
+    gravity_m_s2: float = 9.81
+
+
+@dataclass(frozen=True)
+class RateSetpoint:
+    """Body rates (rad/s, FLU) and normalized thrust [0, 1]."""
+
+    rates_flu_rad_s: np.ndarray
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """Attitude (w, x, y, z; FLU -> ENU) and normalized thrust [0, 1]."""
+
+    quat_enu_flu: np.ndarray
+    thrust_norm: float
+
+
+@dataclass(frozen=True)
+class TorqueSetpoint:
+    """Normalized torque [-1, 1] about FRD axes (roll, pitch, yaw) and normalized thrust [0, 1]."""
+
+    torque_frd_norm: np.ndarray
+    thrust_norm: float
+
+
+Setpoint = RateSetpoint | AttitudeSetpoint | TorqueSetpoint
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """MAVLink MAV_RESULT (0 accepted, 1 temporarily rejected, 2 denied, 3 unsupported) and why."""
+
+    result: int
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == 0
+
+
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3
+
+
+@dataclass
+class FlightController:
+    """Mode machine and inner loops; ``events`` collects STATUSTEXT lines for the adapter to send."""
+
+    params: FcParams = field(default_factory=FcParams)
+    armed: bool = False
+    mode: Mode = Mode.STABILIZED
+    events: list[str] = field(default_factory=list)
+    setpoint: Setpoint | None = None
+    last_setpoint_s: float = -math.inf
+    stream_start_s: float = math.inf
+    setpoints_received: int = 0
+    setpoints_ignored_disarmed: int = 0
+    failsafe_count: int = 0
+    _vz_integral: float = 0.0
+    _hold_yaw: float = 0.0
+
+    # ---- inputs -----------------------------------------------------------------
+    def on_setpoint(self, setpoint: Setpoint, now_s: float) -> None:
+        """Record a setpoint (and the stream it belongs to)."""
+        if now_s - self.last_setpoint_s > 1.0 / self.params.offboard_min_rate_hz:
+            self.stream_start_s = now_s
+        self.last_setpoint_s = now_s
+        self.setpoint = setpoint
+        self.setpoints_received += 1
+        if not self.armed:
+            self.setpoints_ignored_disarmed += 1
+
+    def stream_ok(self, now_s: float) -> bool:
+        """True if setpoints are streaming fast enough, for long enough, to enter OFFBOARD."""
+        p = self.params
+        fresh = now_s - self.last_setpoint_s <= 1.0 / p.offboard_min_rate_hz
+        return fresh and now_s - self.stream_start_s >= p.offboard_min_stream_s
+
+    def request_mode(self, mode: Mode, now_s: float, quat: np.ndarray) -> CommandResult:
+        if mode == Mode.OFFBOARD and not self.stream_ok(now_s):
+            p = self.params
+            return self._deny(f"offboard refused: no setpoint stream (need >{p.offboard_min_rate_hz:g} Hz for >={p.offboard_min_stream_s:g} s)")
+        self._set_mode(mode, quat)
+        return CommandResult(ACCEPTED)
+
+    def request_arm(self, arm: bool, force: bool, landed: bool) -> CommandResult:
+        if arm == self.armed:
+            return CommandResult(ACCEPTED)
+        if arm:
+            if self.mode == Mode.AUTO_LAND and not landed:
+                return self._deny("arming refused: landing in progress")
+            self.armed = True
+            self._vz_integral = 0.0
+            self.events.append("armed")
+            return CommandResult(ACCEPTED)
+        if not landed and not force:
+            return self._deny("disarm refused: in air (force with param2 = 21196)")
+        self.disarm("disarmed by command")
+        return CommandResult(ACCEPTED)
+
+    def request_land(self, quat: np.ndarray) -> CommandResult:
+        if not self.armed:
+            return self._deny("land refused: not armed")
+        self._set_mode(Mode.AUTO_LAND, quat)
+        return CommandResult(ACCEPTED)
+
+    def disarm(self, why: str) -> None:
+        if self.armed:
+            self.armed = False
+            self.events.append(why)
+
+    # ---- the 1 kHz update -------------------------------------------------------
+    def update(self, now_s: float, quat: np.ndarray, gyro_flu: np.ndarray, velocity_enu: np.ndarray, dt_s: float) -> tuple[float, np.ndarray]:
+        """Thrust (N, +z body) and torque (N m, FLU) for this step; runs the failsafe checks."""
+        if not self.armed:
+            return 0.0, np.zeros(3)
+        p = self.params
+        if self.mode == Mode.OFFBOARD and now_s - self.last_setpoint_s > p.offboard_loss_timeout_s:
+            self.failsafe_count += 1
+            self.events.append(f"failsafe: offboard setpoints lost for {p.offboard_loss_timeout_s:g} s, landing")
+            self._set_mode(Mode.AUTO_LAND, quat)
+        if self.mode == Mode.OFFBOARD and self.setpoint is not None:
+            return self._offboard(quat, gyro_flu)
+        target_vz = -p.land_speed_m_s if self.mode == Mode.AUTO_LAND else 0.0
+        return self._level_with_vertical_speed(quat, gyro_flu, velocity_enu, target_vz, dt_s)
+
+    # ---- inner loops -------------------------------------------------------------
+    def rate_loop(self, rates_sp_flu: np.ndarray, gyro_flu: np.ndarray) -> np.ndarray:
+        """tau = rate_gain (rate_sp - gyro) (N m, FLU)."""
+        return np.asarray(self.params.rate_gain_nm_s) * (np.asarray(rates_sp_flu) - gyro_flu)
+
+    def attitude_loop(self, quat: np.ndarray, quat_sp: np.ndarray) -> np.ndarray:
+        """Body-rate setpoint (rad/s, FLU) turning ``quat`` toward ``quat_sp``."""
+        conj = np.array([quat[0], -quat[1], -quat[2], -quat[3]])
+        err = quat_multiply(conj, quat_sp)
+        if err[0] < 0:
+            err = -err
+        vec = err[1:]
+        s = math.sqrt(float(vec @ vec))
+        rotvec = np.zeros(3) if s < 1e-12 else vec * (2 * math.atan2(s, err[0]) / s)
+        return np.asarray(self.params.attitude_gain_1_s) * rotvec
+
+    def _offboard(self, quat: np.ndarray, gyro_flu: np.ndarray) -> tuple[float, np.ndarray]:
+        p, sp = self.params, self.setpoint
+        thrust = min(max(sp.thrust_norm, 0.0), 1.0) * p.thrust_max_n
+        if isinstance(sp, RateSetpoint):
+            return thrust, self.rate_loop(sp.rates_flu_rad_s, gyro_flu)
+        if isinstance(sp, AttitudeSetpoint):
+            return thrust, self.rate_loop(self.attitude_loop(quat, sp.quat_enu_flu), gyro_flu)
+        u = np.clip(sp.torque_frd_norm, -1.0, 1.0) * np.asarray(p.torque_max_nm)
+        return thrust, np.array([u[0], -u[1], -u[2]])
+
+    def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, np.ndarray]:
+        p = self.params
+        err = target_vz - float(velocity_enu[2])
+        self._vz_integral = min(max(self._vz_integral + err * dt_s, -5.0), 5.0)
+        accel = p.vz_gain_1_s * err + p.vz_integral_1_s2 * self._vz_integral
+        cos_tilt = max(float(quat_to_matrix(quat)[2, 2]), 0.3)
+        thrust = p.mass_kg * (p.gravity_m_s2 + accel) / cos_tilt
+        thrust = min(max(thrust, 0.0), p.thrust_max_n)
+        level = quat_from_euler(0.0, 0.0, self._hold_yaw)
+        return thrust, self.rate_loop(self.attitude_loop(quat, level), gyro_flu)
+
+    def _set_mode(self, mode: Mode, quat: np.ndarray) -> None:
+        if mode != self.mode:
+            self.events.append(f"mode {self.mode.value} -> {mode.value}")
+            self.mode = mode
+        self._hold_yaw = yaw_of(quat)
+        self._vz_integral = 0.0
+
+    def _deny(self, reason: str) -> CommandResult:
+        self.events.append(reason)
+        return CommandResult(DENIED, reason)

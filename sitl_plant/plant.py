@@ -1,0 +1,119 @@
+"""The simulated vehicle as a flight controller sees it: physics, sensors, camera, FC logic.
+
+No I/O and no clocks: :meth:`Plant.advance` moves sim time by one step. The
+process shell (:mod:`sitl_plant.server`) does the MAVLink, Zenoh and pacing.
+
+Start: without a case the vehicle stands disarmed on the ground below Point A.
+With a case it is *held* at the case's start pose (a hand launch: no physics,
+rates zero) until it is armed in OFFBOARD; then it is released. Sim time runs
+from 0 in both cases.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.image_wire import Frame
+from companion.rotations import gravity_direction
+from sitl_plant.config import PlantConfig
+from sitl_plant.flight_controller import FlightController, Mode
+from sitl_plant.ground import ground_contact
+from sitl_plant.imu import Imu
+from sitl_plant.mixer import Mixer, RotorLimits
+from sitl_plant.render import Renderer
+from sitl_plant.rigid_body import RigidBodyState, specific_force, step
+
+__all__ = ["Plant"]
+
+_LAND_DETECT_S = 0.3
+
+
+class Plant:
+    """One vehicle; ``k`` is the step index, ``time_s = k * step_s``."""
+
+    def __init__(self, config: PlantConfig):
+        self.config = config
+        self.step_s = config.clock.step_s
+        self.k = 0
+        self.fc = FlightController(params=config.flight_controller)
+        r = config.rotors
+        self.mixer = Mixer(r.arm_m, r.torque_ratio_m, RotorLimits(r.min_thrust_n, r.max_thrust_n))
+        self.imu = Imu(config.imu, seed=config.seed)
+        self.renderer = Renderer(config.camera, config.landmarks.array, config.render)
+        self._render_rng = np.random.default_rng(config.seed + 1)
+        gear = config.ground.gear_height_m
+        if config.start is None:
+            self.state = RigidBodyState.at_rest((0.0, 0.0, gear))
+            self.held = False
+        else:
+            self.state = RigidBodyState.at_rest(config.start.position_m, config.start.quat)
+            self.held = True
+        self.on_ground = bool(self.state.position_m[2] <= gear)
+        self._ground_since_s = 0.0 if self.on_ground else None
+        self.touchdown_speeds_m_s: list[float] = []
+        self.saturated_steps = 0
+        self.frame_seq = 0
+        self.last_thrust_n = 0.0
+        self.last_torque_nm = np.zeros(3)
+        self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
+        self.imu_sample = self.imu.sample(self.state.omega_rad_s, self._rest_specific_force())
+
+    @property
+    def time_s(self) -> float:
+        return self.k * self.step_s
+
+    @property
+    def time_us(self) -> int:
+        return int(round(self.k * self.step_s * 1e6))
+
+    @property
+    def time_ms(self) -> int:
+        return int(round(self.k * self.step_s * 1e3))
+
+    def _rest_specific_force(self) -> np.ndarray:
+        return -self.config.vehicle.gravity_m_s2 * gravity_direction(self.state.quat)
+
+    def frame_due(self) -> bool:
+        return self.k % self._image_every == 0
+
+    def render(self) -> Frame:
+        """The camera frame of the current step (and its sequence number)."""
+        noise = self.config.render.pixel_noise
+        img = self.renderer.render(self.state.position_m, self.state.quat, self._render_rng if noise > 0 else None)
+        frame = Frame(img, stamp_ns=self.time_us * 1000, seq=self.frame_seq)
+        self.frame_seq += 1
+        return frame
+
+    def landed(self) -> bool:
+        return self.on_ground or self.held
+
+    def advance(self) -> None:
+        """Run the FC on this step's IMU sample, integrate one step, sample the IMU again."""
+        dt = self.step_s
+        thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, dt)
+        if self.held and self.fc.armed and self.fc.mode == Mode.OFFBOARD:
+            self.held = False
+            self.fc.events.append(f"released from hold at t={self.time_s:.3f} s")
+        if self.held:
+            self.k += 1
+            self.imu_sample = self.imu.sample(np.zeros(3), self._rest_specific_force())
+            return
+        thrust, torque, saturated = self.mixer.realise(thrust, torque)
+        self.saturated_steps += saturated
+        self.last_thrust_n, self.last_torque_nm = thrust, torque
+        before = self.state
+        after = step(before, self.config.vehicle, thrust, torque, dt)
+        after, contact = ground_contact(after, self.config.ground.gear_height_m, self.on_ground)
+        if contact.touchdown_speed_m_s is not None:
+            self.touchdown_speeds_m_s.append(contact.touchdown_speed_m_s)
+            self.fc.events.append(f"touchdown at {contact.touchdown_speed_m_s:.2f} m/s")
+        self.on_ground = contact.on_ground
+        self.k += 1
+        if self.on_ground:
+            self._ground_since_s = self.time_s if self._ground_since_s is None else self._ground_since_s
+            if self.fc.armed and self.fc.mode == Mode.AUTO_LAND and self.time_s - self._ground_since_s >= _LAND_DETECT_S:
+                self.fc.disarm("landed, disarmed")
+        else:
+            self._ground_since_s = None
+        self.state = after
+        self.imu_sample = self.imu.sample(after.omega_rad_s, specific_force(before, after, self.config.vehicle, dt))

@@ -1,0 +1,240 @@
+"""``sitl-plant``: the plant as a process speaking MAVLink and publishing its camera on Zenoh.
+
+One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
+
+1. if a frame is due, render it, ``put`` it on ``<ns>/camera/image`` and send
+   CAMERA_TRIGGER(time_usec = t_k, seq) on MAVLink;
+2. send the telemetry due at t_k (HIGHRES_IMU carries time_usec = t_k);
+3. wait, handling every incoming message as it arrives:
+   * ``realtime``: until the wall clock reaches t_{k+1} (a late loop catches
+     up; more than 0.5 s behind, it re-anchors and says so);
+   * ``lockstep``: until a setpoint stamped for step k arrives
+     (SET_ATTITUDE_TARGET.time_boot_ms = t_k in ms, or
+     SET_ACTUATOR_CONTROL_TARGET.time_usec = t_k in us). Before the first
+     setpoint ever, step 0 is repeated every 0.2 s (telemetry and frame), so a
+     companion can start; after that, a wait longer than
+     ``lockstep_timeout_s`` (wall) falls back to real-time pacing until
+     answers resume (logged). A companion that answers every step after it has
+     the frame of that step's CAMERA_TRIGGER makes the run deterministic;
+4. advance the plant one step.
+
+Exit codes: 0 on SIGINT/SIGTERM or --duration reached, 2 bad arguments or
+configuration, 3 a port or endpoint could not be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import select
+import signal
+import sys
+import time
+from contextlib import ExitStack
+from pathlib import Path
+
+import zenoh
+
+from companion.image_wire import CameraInfo, encode_frame
+from companion.mavlink_io import load_signing_key
+from companion.tomlconfig import ConfigError
+from companion.zenoh_session import open_session
+from sitl_plant.config import PlantConfig, load_plant_config
+from sitl_plant.mavlink_server import MavlinkServer
+from sitl_plant.plant import Plant
+
+__all__ = ["main", "serve"]
+
+log = logging.getLogger("sitl_plant")
+_FIRST_STEP_REPEAT_S = 0.2
+_REALTIME_MAX_LAG_S = 0.5
+
+
+class CameraPublisher:
+    """Frames, intrinsics and ground-truth pose on Zenoh under ``<ns>/``."""
+
+    def __init__(self, session: zenoh.Session, config: PlantConfig):
+        ns = config.zenoh.namespace.strip("/")
+        self.encoding = config.frames.encoding
+        self.jpeg_quality = config.frames.jpeg_quality
+        mime = {"raw": "application/octet-stream", "jpeg": "application/octet-stream", "ros2": "application/cdr"}[self.encoding]
+        self.image = session.declare_publisher(f"{ns}/camera/image", encoding=zenoh.Encoding(mime))
+        self.info = session.declare_publisher(f"{ns}/camera/info", encoding=zenoh.Encoding("application/json"))
+        self.truth = session.declare_publisher(f"{ns}/truth/pose", encoding=zenoh.Encoding("application/json"))
+        cam = config.camera
+        self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
+
+    def publish_frame(self, frame) -> None:
+        self.image.put(encode_frame(frame, self.encoding, self.jpeg_quality))
+        self.info.put(self.info_payload)
+
+    def publish_truth(self, plant: Plant) -> None:
+        s = plant.state
+        self.truth.put(json.dumps({
+            "time_us": plant.time_us, "position_enu_m": s.position_m.tolist(), "velocity_enu_m_s": s.velocity_m_s.tolist(),
+            "quat_enu_flu": s.quat.tolist(), "omega_flu_rad_s": s.omega_rad_s.tolist(), "armed": plant.fc.armed,
+            "mode": plant.fc.mode.value, "on_ground": bool(plant.on_ground), "touchdown_speeds_m_s": plant.touchdown_speeds_m_s,
+        }).encode())
+
+
+class _Stop:
+    """Signal handlers only set this flag."""
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self, signum, frame):
+        self.requested = True
+
+
+def _wait(server: MavlinkServer, timeout_s: float) -> None:
+    """Block up to ``timeout_s`` for input on any link, then handle it."""
+    fds = server.fds()
+    if timeout_s > 0 and fds:
+        select.select(fds, [], [], timeout_s)
+    elif timeout_s > 0:
+        time.sleep(min(timeout_s, 0.001))
+    server.poll()
+
+
+def serve(config: PlantConfig, stop: _Stop, duration_s: float | None = None) -> int:
+    """Run the plant until ``stop.requested`` or ``duration_s`` of sim time."""
+    plant = Plant(config)
+    signing_key = load_signing_key(config.mavlink.signing_key_file) if config.mavlink.signing_key_file else None
+    lockstep = config.clock.mode == "lockstep"
+    truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
+    with ExitStack() as stack:
+        try:
+            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect))
+            server = MavlinkServer(config.mavlink.urls, plant, signing_key)
+        except Exception as exc:  # zenoh and sockets raise many types for a busy port
+            log.error("cannot open endpoints: %s", exc)
+            return 3
+        stack.callback(server.close)
+        camera = CameraPublisher(session, config)
+        log.info("sitl-plant up: clock=%s mavlink=%s zenoh=%s listen=%s connect=%s case=%s",
+                 config.clock.mode, ",".join(config.mavlink.urls), config.zenoh.namespace,
+                 ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.case_name or "none")
+        wall_anchor = time.perf_counter()
+        free_running = False
+        ever_answered = False
+        while not stop.requested:
+            if duration_s is not None and plant.time_s >= duration_s:
+                break
+            k = plant.k
+            frame = plant.render() if plant.frame_due() else None
+
+            def publish():
+                if frame is not None:
+                    camera.publish_frame(frame)
+                    server.camera_trigger(plant.time_us, frame.seq)
+                server.send_step()
+                if k % truth_every == 0:
+                    camera.publish_truth(plant)
+
+            publish()
+            if lockstep:
+                waited_from = time.perf_counter()
+                last_repeat = waited_from
+                while not stop.requested and (server.answered_step is None or server.answered_step < k):
+                    now = time.perf_counter()
+                    if not ever_answered:
+                        if now - last_repeat >= _FIRST_STEP_REPEAT_S:
+                            publish()
+                            last_repeat = now
+                        _wait(server, 0.01)
+                        continue
+                    if free_running or now - waited_from >= config.clock.lockstep_timeout_s:
+                        if not free_running:
+                            log.warning("lockstep: no setpoint for step %d within %.3f s, running in real time until answers resume",
+                                        k, config.clock.lockstep_timeout_s)
+                            free_running = True
+                        _wait(server, max(0.0, waited_from + plant.step_s - time.perf_counter()))
+                        break
+                    _wait(server, config.clock.lockstep_timeout_s - (now - waited_from))
+                else:
+                    if server.answered_step is not None and server.answered_step >= k:
+                        if free_running:
+                            log.info("lockstep: answers resumed at step %d", k)
+                        free_running = False
+                        ever_answered = True
+            else:
+                deadline = wall_anchor + (k + 1) * plant.step_s
+                lag = time.perf_counter() - deadline
+                if lag > _REALTIME_MAX_LAG_S:
+                    log.warning("realtime: %.2f s behind the wall clock, re-anchoring", lag)
+                    wall_anchor = time.perf_counter() - (k + 1) * plant.step_s
+                    deadline = time.perf_counter()
+                while True:
+                    remaining = deadline - time.perf_counter()
+                    _wait(server, remaining)
+                    if remaining <= 0:
+                        break
+            plant.advance()
+        server.send_statustexts()
+        log.info("sitl-plant stopping at t=%.3f s: setpoints=%d rejected=%s touchdowns=%s",
+                 plant.time_s, plant.fc.setpoints_received, dict(server.rejected), plant.touchdown_speeds_m_s)
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sitl-plant", description="Quadrotor plant speaking MAVLink, camera on Zenoh.")
+    parser.add_argument("--config", help="plant TOML (default: built-in defaults)")
+    parser.add_argument("--case", help="case TOML: world and start pose (default: on the ground below Point A)")
+    parser.add_argument("--mavlink", action="append", metavar="URL", help="pymavlink URL, repeatable (udpin:, udpout:, tcpin:, ...)")
+    parser.add_argument("--clock", choices=["lockstep", "realtime"])
+    parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
+    parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
+    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"])
+    parser.add_argument("--namespace", help="Zenoh key prefix (default ibvs)")
+    parser.add_argument("--frame-encoding", choices=["raw", "jpeg", "ros2"])
+    parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
+    parser.add_argument("--duration", type=float, help="stop after this much sim time (s)")
+    parser.add_argument("--log-level", default="INFO")
+    return parser
+
+
+def _apply_flags(config: PlantConfig, args) -> PlantConfig:
+    import dataclasses as dc
+
+    if args.mavlink:
+        config = dc.replace(config, mavlink=dc.replace(config.mavlink, urls=tuple(args.mavlink)))
+    if args.signing_key:
+        config = dc.replace(config, mavlink=dc.replace(config.mavlink, signing_key_file=args.signing_key))
+    if args.clock:
+        config = dc.replace(config, clock=dc.replace(config.clock, mode=args.clock))
+    z = config.zenoh
+    if args.zenoh_listen is not None:
+        z = dc.replace(z, listen=tuple(args.zenoh_listen))
+    if args.zenoh_connect is not None:
+        z = dc.replace(z, connect=tuple(args.zenoh_connect))
+    if args.zenoh_mode:
+        z = dc.replace(z, mode=args.zenoh_mode)
+    if args.namespace:
+        z = dc.replace(z, namespace=args.namespace)
+    config = dc.replace(config, zenoh=z)
+    if args.frame_encoding:
+        config = dc.replace(config, frames=dc.replace(config.frames, encoding=args.frame_encoding))
+    return config
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        config = _apply_flags(load_plant_config(args.config, args.case), args)
+        if config.mavlink.signing_key_file:
+            load_signing_key(config.mavlink.signing_key_file)
+    except (ConfigError, ValueError) as exc:
+        log.error("%s", exc)
+        return 2
+    stop = _Stop()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    return serve(config, stop, args.duration)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

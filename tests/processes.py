@@ -1,0 +1,95 @@
+"""Real processes for tests: free loopback ports, the plant as a subprocess, pymavlink peers.
+
+Every process started here is ended (SIGTERM, then SIGKILL after 5 s) when its
+context exits, and its stderr is kept for the failure message.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from companion.mavlink_io import open_link
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port that is free on 127.0.0.1 for UDP (default) or TCP right now."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_port() -> int:
+    return free_port(socket.SOCK_STREAM)
+
+
+class Process:
+    """A started subprocess with its log file."""
+
+    def __init__(self, args: list[str], cwd: Path | None = None, env: dict | None = None):
+        self.log = tempfile.NamedTemporaryFile(prefix="proc-", suffix=".log", delete=False)
+        self.args = args
+        self.popen = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd,
+                                      env={**os.environ, **(env or {})}, start_new_session=True)
+
+    def output(self) -> str:
+        return Path(self.log.name).read_text(errors="replace")
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(timeout_s)
+        return self.popen.returncode
+
+
+@contextmanager
+def running(args: list[str], **kwargs):
+    proc = Process(args, **kwargs)
+    try:
+        yield proc
+    finally:
+        proc.stop()
+
+
+def plant_args(mavlink_port: int, zenoh_port: int, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "sitl_plant.server", "--mavlink", f"udpin:127.0.0.1:{mavlink_port}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", *extra]
+
+
+def wait_for(link, kind: str, timeout_s: float = 10.0, condition=lambda m: True):
+    """The first message of ``kind`` satisfying ``condition`` within ``timeout_s``, else AssertionError."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv_match(type=kind, blocking=True, timeout=0.05)
+        if msg is not None and condition(msg):
+            return msg
+    raise AssertionError(f"no {kind} within {timeout_s} s")
+
+
+def gcs_link(port: int, system: int = 255, component: int = 190, signing_key: bytes | None = None):
+    """A pymavlink peer of a plant that listens (udpin) on ``port``; call :func:`hello` to be heard."""
+    return open_link(f"udpout:127.0.0.1:{port}", system, component, signing_key)
+
+
+def hello(link, timeout_s: float = 15.0):
+    """Send heartbeats until the plant's HEARTBEAT arrives (a udpin plant answers whoever it heard)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        link.mav.heartbeat_send(6, 8, 0, 0, 0)
+        msg = link.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+        if msg is not None and msg.get_srcSystem() == 1:
+            return msg
+    raise AssertionError(f"no HEARTBEAT from the plant within {timeout_s} s")

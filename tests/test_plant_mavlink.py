@@ -1,0 +1,200 @@
+"""sitl-plant as a process against real pymavlink peers over UDP loopback (realtime clock)."""
+
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.mavlink_io import mavutil
+from tests.processes import free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
+
+mav = mavutil.mavlink
+HOVER_CASE = str(Path(__file__).parent / "cases" / "hover1m.toml")
+OFFBOARD = (6 << 16)
+AUTO_LAND = (4 << 16) | (6 << 24)
+STABILIZED = (7 << 16)
+HOVER_THRUST = 0.9 * 9.81 / 24.0  # normalized by FC_THR_MAX_N
+
+
+@pytest.fixture
+def plant(request):
+    """A realtime plant; ``request.param`` adds arguments (e.g. a case)."""
+    port = free_port()
+    extra = getattr(request, "param", ())
+    with running(plant_args(port, free_tcp_port(), *extra)) as proc:
+        link = gcs_link(port)
+        try:
+            hello(link)
+        except AssertionError:
+            raise AssertionError(proc.output())
+        yield link, proc
+        link.close()
+
+
+def _command(link, command, *params, timeout_s=3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    link.mav.command_long_send(1, 1, command, 0, *p)
+    return wait_for(link, "COMMAND_ACK", timeout_s, lambda m: m.command == command)
+
+
+def _stream_rates(link, seconds, thrust=HOVER_THRUST, rate_hz=50.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.mav.set_attitude_target_send(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust)
+        link.recv_match(blocking=True, timeout=1.0 / rate_hz)
+
+
+def test_heartbeat_says_px4_quadrotor_disarmed_in_stabilized(plant):
+    link, _ = plant
+    hb = wait_for(link, "HEARTBEAT", 3.0)
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == mav.MAV_COMP_ID_AUTOPILOT1
+    assert hb.type == mav.MAV_TYPE_QUADROTOR and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == STABILIZED and hb.system_status == mav.MAV_STATE_STANDBY
+    assert link.mavlink20()
+
+
+def test_stream_rates_in_realtime_match_the_configuration(plant):
+    link, _ = plant
+    time.sleep(0.5)
+    while link.recv_msg() is not None:  # drop what queued up before the measurement
+        pass
+    counts, first, last = {}, {}, {}
+    start = time.monotonic()
+    while time.monotonic() - start < 3.0:
+        msg = link.recv_match(blocking=True, timeout=0.05)
+        if msg is None:
+            continue
+        kind = msg.get_type()
+        counts[kind] = counts.get(kind, 0) + 1
+        stamp = getattr(msg, "time_boot_ms", None)
+        if stamp is not None:
+            first.setdefault(kind, stamp)
+            last[kind] = stamp
+    attitude_hz = (counts["ATTITUDE"] - 1) / ((last["ATTITUDE"] - first["ATTITUDE"]) / 1000.0)
+    wall_attitude_hz = counts["ATTITUDE"] / 3.0
+    assert attitude_hz == pytest.approx(1000.0, rel=0.10)
+    assert wall_attitude_hz == pytest.approx(1000.0, rel=0.10)
+    assert counts["HIGHRES_IMU"] / 3.0 == pytest.approx(1000.0, rel=0.10)
+    assert counts["ATTITUDE_QUATERNION"] / 3.0 == pytest.approx(1000.0, rel=0.10)
+    assert counts["LOCAL_POSITION_NED"] / 3.0 >= 45.0
+    assert counts["CAMERA_TRIGGER"] / 3.0 == pytest.approx(1 / 0.033, rel=0.15)
+    assert {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "TIMESYNC"} <= set(counts)
+
+
+def test_commands_are_acked_and_offboard_needs_a_stream(plant):
+    link, _ = plant
+    ack = _command(link, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
+    assert ack.result == mav.MAV_RESULT_DENIED
+    text = wait_for(link, "STATUSTEXT", 2.0, lambda m: "offboard refused" in m.text)
+    assert text.severity == mav.MAV_SEVERITY_WARNING
+    assert _command(link, 31000).result == mav.MAV_RESULT_UNSUPPORTED
+    # half a second of stream is not enough ...
+    _stream_rates(link, 0.5)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_DENIED
+    # ... more than a second at 50 Hz is
+    _stream_rates(link, 1.2)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
+    assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_ACCEPTED  # on the ground
+
+
+def test_timesync_is_answered(plant):
+    link, _ = plant
+    link.mav.timesync_send(0, 123456789)
+    reply = wait_for(link, "TIMESYNC", 2.0, lambda m: m.ts1 == 123456789)
+    assert reply.tc1 > 0
+
+
+@pytest.mark.parametrize("plant", [("--case", HOVER_CASE)], indirect=True)
+def test_hover_holds_altitude_then_offboard_loss_lands_and_disarms(plant):
+    link, proc = plant
+    _stream_rates(link, 1.2)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
+    heights = []
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end:
+        link.mav.set_attitude_target_send(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, HOVER_THRUST)
+        msg = link.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.02)
+        if msg is not None:
+            heights.append(-msg.z)
+    assert len(heights) > 300
+    assert max(abs(h - 1.0) for h in heights) <= 0.05
+    # stop streaming: failsafe after COM_OF_LOSS_T = 1 s, land, disarm on touchdown
+    failsafe = wait_for(link, "STATUSTEXT", 3.0, lambda m: "failsafe" in m.text)
+    assert failsafe.severity == mav.MAV_SEVERITY_CRITICAL
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == AUTO_LAND)
+    touchdown = wait_for(link, "STATUSTEXT", 10.0, lambda m: m.text.startswith("touchdown"))
+    speed = float(touchdown.text.split()[2])
+    assert 0.0 < speed <= 1.0
+    wait_for(link, "HEARTBEAT", 3.0, lambda m: not m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+    ground = wait_for(link, "LOCAL_POSITION_NED", 1.0)
+    assert -ground.z == pytest.approx(0.1, abs=1e-6)  # resting on the gear, not sinking
+
+
+def test_setpoints_while_disarmed_move_nothing(plant):
+    link, _ = plant
+    _stream_rates(link, 0.6, thrust=1.0)
+    pos = wait_for(link, "LOCAL_POSITION_NED", 1.0)
+    assert -pos.z == pytest.approx(0.1, abs=1e-6)
+
+
+def test_parameters_read_and_set_round_trip(plant):
+    link, _ = plant
+    link.mav.param_request_list_send(1, 1)
+    names = {}
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        msg = link.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.1)
+        if msg is not None:
+            names[msg.param_id] = msg
+            if len(names) == msg.param_count:
+                break
+    assert {"FC_THR_MAX_N", "FC_RATE_K_X", "COM_OF_LOSS_T", "SIM_MASS_KG"} <= set(names)
+    assert names["SIM_MASS_KG"].param_value == pytest.approx(0.9)
+    link.mav.param_set_send(1, 1, b"FC_RATE_K_X", 0.8, mav.MAV_PARAM_TYPE_REAL32)
+    echo = wait_for(link, "PARAM_VALUE", 2.0, lambda m: m.param_id == "FC_RATE_K_X")
+    assert echo.param_value == pytest.approx(0.8)
+    link.mav.param_request_read_send(1, 1, b"FC_RATE_K_X", -1)
+    assert wait_for(link, "PARAM_VALUE", 2.0, lambda m: m.param_id == "FC_RATE_K_X").param_value == pytest.approx(0.8)
+    link.mav.param_set_send(1, 1, b"SIM_MASS_KG", 2.0, mav.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(link, "PARAM_VALUE", 2.0, lambda m: m.param_id == "SIM_MASS_KG").param_value == pytest.approx(0.9)
+
+
+def test_garbage_and_nan_are_counted_not_fatal(plant):
+    link, proc = plant
+    link.write(b"\xfd\x09garbage-that-is-not-mavlink" * 20)
+    link.mav.set_attitude_target_send(0, 1, 1, 128, [1, 0, 0, 0], math.nan, 0.0, 0.0, 0.5)
+    status = wait_for(link, "SYS_STATUS", 3.0, lambda m: m.errors_comm > 0)
+    assert status.errors_comm >= 1
+    assert wait_for(link, "HEARTBEAT", 3.0)
+    assert proc.popen.poll() is None
+
+
+def test_signing_rejects_unsigned_and_wrongly_signed(tmp_path):
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple")
+    port = free_port()
+    with running(plant_args(port, free_tcp_port(), "--signing-key", str(key_file))) as proc:
+        from companion.mavlink_io import load_signing_key
+
+        good = gcs_link(port, system=250, signing_key=load_signing_key(key_file))
+        hello(good)
+        assert _command(good, 31000).result == mav.MAV_RESULT_UNSUPPORTED  # signed: answered
+        for key in (None, b"\x01" * 32):
+            bad = gcs_link(port, system=251, signing_key=key)
+            bad.mav.heartbeat_send(6, 8, 0, 0, 0)
+            bad.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            with pytest.raises(AssertionError):
+                wait_for(bad, "COMMAND_ACK", 1.0)
+            bad.close()
+        hb = wait_for(good, "HEARTBEAT", 2.0)
+        assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+        assert wait_for(good, "SYS_STATUS", 2.0).errors_comm >= 2
+        good.close()
+    assert "bad signature" in proc.output()
