@@ -78,8 +78,8 @@ class CameraPublisher:
         }).encode())
 
 
-class _Stop:
-    """Signal handlers only set this flag."""
+class StopFlag:
+    """Signal handlers only set this flag; the loop checks it."""
 
     def __init__(self):
         self.requested = False
@@ -98,11 +98,67 @@ def _wait(server: MavlinkServer, timeout_s: float) -> None:
     server.poll()
 
 
-def serve(config: PlantConfig, stop: _Stop, duration_s: float | None = None) -> int:
+class RealtimePacer:
+    """Steps at the wall clock: step k ends at ``anchor + (k + 1) dt``; handles input meanwhile."""
+
+    def __init__(self, server: MavlinkServer, step_s: float, stop: StopFlag):
+        self.server, self.step_s, self.stop = server, step_s, stop
+        self.anchor = time.perf_counter()
+
+    def wait_step(self, k: int, republish) -> None:
+        deadline = self.anchor + (k + 1) * self.step_s
+        lag = time.perf_counter() - deadline
+        if lag > _REALTIME_MAX_LAG_S:
+            log.warning("realtime: %.2f s behind the wall clock, re-anchoring", lag)
+            self.anchor += lag
+            deadline += lag
+        while not self.stop.requested:
+            remaining = deadline - time.perf_counter()
+            _wait(self.server, remaining)
+            if remaining <= 0:
+                return
+
+
+class LockstepPacer:
+    """Steps when the setpoint stamped for the step has arrived (see the module docstring)."""
+
+    def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag):
+        self.server, self.step_s, self.timeout_s, self.stop = server, step_s, timeout_s, stop
+        self.started = False
+        self.free_running = False
+
+    def _answered(self, k: int) -> bool:
+        return self.server.answered_step is not None and self.server.answered_step >= k
+
+    def wait_step(self, k: int, republish) -> None:
+        begin = time.perf_counter()
+        if not self.started:
+            last = begin
+            while not self.stop.requested and not self._answered(k):
+                if time.perf_counter() - last >= _FIRST_STEP_REPEAT_S:
+                    republish()
+                    last = time.perf_counter()
+                _wait(self.server, 0.01)
+            self.started = True
+            return
+        deadline = begin + (self.step_s if self.free_running else self.timeout_s)
+        while not self.stop.requested and not self._answered(k):
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0:
+                if not self.free_running:
+                    log.warning("lockstep: no setpoint for step %d within %.3f s; real-time pacing until answers resume", k, self.timeout_s)
+                    self.free_running = True
+                return
+            _wait(self.server, remaining)
+        if self.free_running and self._answered(k):
+            log.info("lockstep: answers resumed at step %d", k)
+            self.free_running = False
+
+
+def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) -> int:
     """Run the plant until ``stop.requested`` or ``duration_s`` of sim time."""
     plant = Plant(config)
     signing_key = load_signing_key(config.mavlink.signing_key_file) if config.mavlink.signing_key_file else None
-    lockstep = config.clock.mode == "lockstep"
     truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
     with ExitStack() as stack:
         try:
@@ -113,19 +169,17 @@ def serve(config: PlantConfig, stop: _Stop, duration_s: float | None = None) -> 
             return 3
         stack.callback(server.close)
         camera = CameraPublisher(session, config)
+        if config.clock.mode == "lockstep":
+            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop)
+        else:
+            pacer = RealtimePacer(server, plant.step_s, stop)
         log.info("sitl-plant up: clock=%s mavlink=%s zenoh=%s listen=%s connect=%s case=%s",
                  config.clock.mode, ",".join(config.mavlink.urls), config.zenoh.namespace,
                  ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.case_name or "none")
-        wall_anchor = time.perf_counter()
-        free_running = False
-        ever_answered = False
-        while not stop.requested:
-            if duration_s is not None and plant.time_s >= duration_s:
-                break
-            k = plant.k
+        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
             frame = plant.render() if plant.frame_due() else None
 
-            def publish():
+            def publish(frame=frame, k=plant.k):
                 if frame is not None:
                     camera.publish_frame(frame)
                     server.camera_trigger(plant.time_us, frame.seq)
@@ -134,43 +188,7 @@ def serve(config: PlantConfig, stop: _Stop, duration_s: float | None = None) -> 
                     camera.publish_truth(plant)
 
             publish()
-            if lockstep:
-                waited_from = time.perf_counter()
-                last_repeat = waited_from
-                while not stop.requested and (server.answered_step is None or server.answered_step < k):
-                    now = time.perf_counter()
-                    if not ever_answered:
-                        if now - last_repeat >= _FIRST_STEP_REPEAT_S:
-                            publish()
-                            last_repeat = now
-                        _wait(server, 0.01)
-                        continue
-                    if free_running or now - waited_from >= config.clock.lockstep_timeout_s:
-                        if not free_running:
-                            log.warning("lockstep: no setpoint for step %d within %.3f s, running in real time until answers resume",
-                                        k, config.clock.lockstep_timeout_s)
-                            free_running = True
-                        _wait(server, max(0.0, waited_from + plant.step_s - time.perf_counter()))
-                        break
-                    _wait(server, config.clock.lockstep_timeout_s - (now - waited_from))
-                else:
-                    if server.answered_step is not None and server.answered_step >= k:
-                        if free_running:
-                            log.info("lockstep: answers resumed at step %d", k)
-                        free_running = False
-                        ever_answered = True
-            else:
-                deadline = wall_anchor + (k + 1) * plant.step_s
-                lag = time.perf_counter() - deadline
-                if lag > _REALTIME_MAX_LAG_S:
-                    log.warning("realtime: %.2f s behind the wall clock, re-anchoring", lag)
-                    wall_anchor = time.perf_counter() - (k + 1) * plant.step_s
-                    deadline = time.perf_counter()
-                while True:
-                    remaining = deadline - time.perf_counter()
-                    _wait(server, remaining)
-                    if remaining <= 0:
-                        break
+            pacer.wait_step(plant.k, publish)
             plant.advance()
         server.send_statustexts()
         log.info("sitl-plant stopping at t=%.3f s: setpoints=%d rejected=%s touchdowns=%s",
@@ -230,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2
-    stop = _Stop()
+    stop = StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     return serve(config, stop, args.duration)
