@@ -23,7 +23,7 @@ from sitl_plant.imu import ImuNoise
 from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 
-__all__ = ["Telemetry", "Clock", "Camera", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config"]
+__all__ = ["Telemetry", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class Clock:
 
 
 @dataclass(frozen=True)
-class Camera:
+class FrameOutput:
     """How frames go out: ``raw``, ``jpeg`` or ``ros2`` payloads (see companion.image_wire)."""
 
     encoding: Literal["raw", "jpeg", "ros2"] = "raw"
@@ -107,7 +107,7 @@ class PlantConfig:
     flight_controller: FcParams = field(default_factory=FcParams)
     clock: Clock = field(default_factory=Clock)
     render: RenderSettings = field(default_factory=RenderSettings)
-    frames: Camera = field(default_factory=Camera)
+    frames: FrameOutput = field(default_factory=FrameOutput)
     ground: Ground = field(default_factory=Ground)
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     mavlink: MavlinkSettings = field(default_factory=MavlinkSettings)
@@ -119,7 +119,7 @@ class PlantConfig:
 _TABLES = {
     "vehicle": RigidBodyParams, "rotors": Rotors, "camera": PinholeCamera, "sensing": Sensing,
     "landmarks": Landmarks, "imu": ImuNoise, "telemetry": Telemetry, "flight_controller": FcParams,
-    "clock": Clock, "render": RenderSettings, "frames": Camera, "ground": Ground, "zenoh": ZenohSettings,
+    "clock": Clock, "render": RenderSettings, "frames": FrameOutput, "ground": Ground, "zenoh": ZenohSettings,
     "mavlink": MavlinkSettings,
 }
 

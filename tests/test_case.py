@@ -60,3 +60,22 @@ def test_bad_case_files_raise_config_error_naming_the_key(tmp_path, text, messag
 def test_missing_file_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_case(tmp_path / "nope.toml")
+
+
+def test_plant_config_file_loads_and_rejects_unknown_keys(tmp_path):
+    from sitl_plant.config import load_plant_config
+    from tests.conftest import ROOT
+
+    config = load_plant_config(ROOT / "configs" / "plant.toml")
+    assert config.clock.mode == "realtime" and config.rotors.max_thrust_n == 6.0
+    assert config.flight_controller.mass_kg == config.vehicle.mass_kg
+    bad = tmp_path / "plant.toml"
+    bad.write_text("[clock]\nmode = 'sometimes'\n")
+    with pytest.raises(ConfigError, match="clock"):
+        load_plant_config(bad)
+    bad.write_text("[clock]\nstep_s = 0.0015\n")
+    with pytest.raises(ConfigError, match="whole number of milliseconds"):
+        load_plant_config(bad)
+    bad.write_text("[wind]\nspeed = 3\n")
+    with pytest.raises(ConfigError, match="unknown table"):
+        load_plant_config(bad)
