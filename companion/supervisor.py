@@ -1,0 +1,120 @@
+"""The companion's start-up and failsafe state machine. Pure: times are passed in.
+
+``fc_time_s`` is the flight controller's clock (the IMU stamps: sim time in
+SITL), so start-up and feature-age rules are deterministic in lockstep;
+``wall_s`` (monotonic) only times the FCU heartbeat, i.e. whether the FCU
+process is alive.
+
+    WAIT_FCU -> WAIT_FEATURES -> STREAMING -(stream_before_offboard_s)-> OFFBOARD_PENDING
+      -> ARM_PENDING -> ACTIVE -(features older than stale_land_s)-> LANDING
+    any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
+
+Output while streaming: ``control`` with fresh features; ``hold`` (level at
+hover thrust: eq. 56 with ``s = s*``) when the last frame was rejected or the
+features are older than ``stale_hold_s``; ``none`` when not streaming.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from companion.config import FailsafeConfig, StartupConfig
+
+__all__ = ["State", "Decision", "Supervisor"]
+
+
+class State(Enum):
+    WAIT_FCU = "WAIT_FCU"
+    WAIT_FEATURES = "WAIT_FEATURES"
+    STREAMING = "STREAMING"
+    OFFBOARD_PENDING = "OFFBOARD_PENDING"
+    ARM_PENDING = "ARM_PENDING"
+    ACTIVE = "ACTIVE"
+    LANDING = "LANDING"
+    STOPPED = "STOPPED"
+
+
+_STREAMING_STATES = {State.STREAMING, State.OFFBOARD_PENDING, State.ARM_PENDING, State.ACTIVE}
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to send this step: ``output`` in {none, control, hold}; ``requests`` in {offboard, arm, land}."""
+
+    output: str
+    requests: tuple[str, ...] = ()
+
+
+@dataclass
+class Supervisor:
+    startup: StartupConfig
+    failsafe: FailsafeConfig
+    state: State = State.WAIT_FCU
+    transitions: list[tuple[str, str, str]] = field(default_factory=list)
+    _last_heartbeat_wall: float | None = None
+    _stream_start: float = 0.0
+    _last_request: float = -1e9
+    _pending: tuple[str, ...] = ()
+
+    def _go(self, state: State, why: str) -> None:
+        if state != self.state:
+            self.transitions.append((self.state.value, state.value, why))
+            self.state = state
+
+    def drain_transitions(self) -> list[tuple[str, str, str]]:
+        out, self.transitions = self.transitions, []
+        return out
+
+    # ---- inputs ---------------------------------------------------------------------
+    def on_fcu_heartbeat(self, wall_s: float) -> None:
+        self._last_heartbeat_wall = wall_s
+        if self.state == State.WAIT_FCU:
+            self._go(State.WAIT_FEATURES, "FCU heartbeat")
+
+    def check_fcu(self, wall_s: float) -> None:
+        if self.state in (State.WAIT_FCU, State.STOPPED) or self._last_heartbeat_wall is None:
+            return
+        if wall_s - self._last_heartbeat_wall > self.failsafe.fcu_timeout_s:
+            self._go(State.WAIT_FCU, f"FCU heartbeat lost for {self.failsafe.fcu_timeout_s:g} s: stop streaming")
+
+    def on_ack(self, request: str, accepted: bool, fc_time_s: float) -> None:
+        if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:
+            if self.startup.arm:
+                self._go(State.ARM_PENDING, "OFFBOARD granted")
+                self._pending, self._last_request = ("arm",), -1e9
+            else:
+                self._go(State.ACTIVE, "OFFBOARD granted (arming left to the pilot)")
+        elif request == "arm" and self.state == State.ARM_PENDING and accepted:
+            self._go(State.ACTIVE, "armed")
+        elif request == "land" and accepted:
+            self._pending = ()
+
+    def stop(self) -> tuple[str, ...]:
+        """SIGTERM/SIGINT: ask for LAND if we were flying, stop streaming."""
+        was_streaming = self.state in _STREAMING_STATES
+        self._go(State.STOPPED, "stop requested")
+        return ("land",) if was_streaming else ()
+
+    # ---- the per-IMU-sample step -------------------------------------------------------
+    def tick(self, fc_time_s: float, feature_age_s: float | None, frame_rejected: bool) -> Decision:
+        """Decide this step's output and requests from the feature age (s, FC clock; None = never)."""
+        f, s = self.failsafe, self.startup
+        fresh = feature_age_s is not None and feature_age_s <= f.stale_hold_s and not frame_rejected
+        if self.state == State.WAIT_FEATURES and fresh:
+            self._go(State.STREAMING, "features valid: streaming setpoints")
+            self._stream_start = fc_time_s
+        if self.state in _STREAMING_STATES and (feature_age_s is None or feature_age_s > f.stale_land_s):
+            self._go(State.LANDING, f"features stale for more than {f.stale_land_s:g} s: LAND")
+            self._pending, self._last_request = ("land",), -1e9
+        requests: tuple[str, ...] = ()
+        if self.state == State.STREAMING and fc_time_s - self._stream_start >= s.stream_before_offboard_s:
+            self._go(State.OFFBOARD_PENDING, f"streamed {s.stream_before_offboard_s:g} s: requesting OFFBOARD")
+            self._pending, self._last_request = ("offboard",), -1e9
+        if self.state in (State.OFFBOARD_PENDING, State.ARM_PENDING, State.LANDING) and self._pending:
+            if fc_time_s - self._last_request >= s.retry_s:
+                requests = self._pending
+                self._last_request = fc_time_s
+        if self.state not in _STREAMING_STATES:
+            return Decision("none", requests)
+        return Decision("control" if fresh else "hold", requests)

@@ -1,0 +1,125 @@
+"""A two-process SITL run for tests: sitl-plant + ibvs-companion, observed over Zenoh and MAVLink.
+
+The observer records ``<ns>/truth/pose`` (50 Hz, sim time) from its own Zenoh
+session and can talk to the plant on a second MAVLink link (a GCS).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import threading
+import time
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.zenoh_session import open_session
+from tests.processes import ROOT, Process, free_port, free_tcp_port, gcs_link
+
+SITL_PLANT = ROOT / "configs" / "sitl" / "plant.toml"
+SITL_COMPANION = ROOT / "configs" / "sitl" / "companion.toml"
+CASE1 = ROOT / "configs" / "cases" / "case1.toml"
+
+
+@dataclass
+class Truth:
+    """Ground truth samples: time (s), position (m, world z-up), quaternion, armed, mode."""
+
+    rows: list = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_sample(self, sample) -> None:
+        data = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.rows.append(data)
+
+    def latest_time_s(self) -> float:
+        with self.lock:
+            return self.rows[-1]["time_us"] * 1e-6 if self.rows else -1.0
+
+    def arrays(self):
+        with self.lock:
+            rows = list(self.rows)
+        t = np.array([r["time_us"] for r in rows]) * 1e-6
+        p = np.array([r["position_enu_m"] for r in rows])
+        q = np.array([r["quat_enu_flu"] for r in rows])
+        active = np.array([r["armed"] and r["mode"] == "OFFBOARD" for r in rows])
+        return t, p, q, active, rows
+
+
+def yaw(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q.T
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+@dataclass
+class SitlRun:
+    plant: Process
+    companion: Process | None
+    truth: Truth
+    mavlink_port: int
+    observer_port: int
+    zenoh_port: int
+    plant_args: list
+
+    def wait_sim_time(self, t_s: float, timeout_s: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.truth.latest_time_s() < t_s:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"sim time {self.truth.latest_time_s():.2f} s < {t_s} s after {timeout_s} s\n"
+                                     f"--- plant ---\n{self.plant.output()[-3000:]}\n--- companion ---\n"
+                                     f"{self.companion.output()[-3000:] if self.companion else ''}")
+            for proc in (self.plant, self.companion):
+                if proc is not None and proc.popen.poll() is not None and self.truth.latest_time_s() < t_s:
+                    raise AssertionError(f"{proc.args[2]} exited with {proc.popen.returncode}\n{proc.output()[-3000:]}")
+            time.sleep(0.05)
+
+    def observer(self):
+        return gcs_link(self.observer_port, system=254)
+
+    def release_time(self) -> float:
+        t, _, _, active, _ = self.truth.arrays()
+        assert active.any(), "never armed in OFFBOARD"
+        return float(t[np.argmax(active)])
+
+
+def plant_command(mavlink_port, observer_port, zenoh_port, case=CASE1, *extra):
+    return [sys.executable, "-m", "sitl_plant.server", "--config", str(SITL_PLANT), "--case", str(case),
+            "--mavlink", f"udpin:127.0.0.1:{mavlink_port}", "--mavlink", f"udpin:127.0.0.1:{observer_port}",
+            "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", *extra]
+
+
+def companion_command(mavlink_port, zenoh_port, *extra):
+    return [sys.executable, "-m", "companion.daemon", "--config", str(SITL_COMPANION),
+            "--mavlink", f"udpout:127.0.0.1:{mavlink_port}", "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}", *extra]
+
+
+@contextmanager
+def sitl(case=CASE1, plant_extra=(), companion_extra=(), start_companion=True):
+    """Start plant (+ companion) and a truth observer; everything is ended on exit."""
+    mavlink_port, observer_port, zenoh_port = free_port(), free_port(), free_tcp_port()
+    truth = Truth()
+    args = plant_command(mavlink_port, observer_port, zenoh_port, case, *plant_extra)
+    with ExitStack() as stack:
+        plant = Process(args)
+        stack.callback(plant.stop)
+        session = stack.enter_context(open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]))
+        session.declare_subscriber("ibvs/truth/pose", truth.on_sample)
+        companion = None
+        if start_companion:
+            companion = Process(companion_command(mavlink_port, zenoh_port, *companion_extra))
+            stack.callback(companion.stop)
+        yield SitlRun(plant, companion, truth, mavlink_port, observer_port, zenoh_port, args)
+
+
+def errors_after_release(run: SitlRun, goal=(0.0, 0.0, 0.5), goal_yaw=0.0):
+    """(t since release, position error m, yaw error rad, positions) of the truth record."""
+    t, p, q, active, _ = run.truth.arrays()
+    t0 = run.release_time()
+    keep = t >= t0
+    err = np.linalg.norm(p[keep] - np.array(goal), axis=1)
+    yaw_err = (yaw(q[keep]) - goal_yaw + math.pi) % (2 * math.pi) - math.pi
+    return t[keep] - t0, err, yaw_err, p[keep]

@@ -1,0 +1,50 @@
+"""Case 1 flown by two real processes, lockstep: sitl-plant + ibvs-companion over UDP MAVLink and Zenoh."""
+
+import numpy as np
+import pytest
+
+from tests.sitl_run import errors_after_release, sitl
+
+RUN_S = 22.0  # sim seconds after release
+
+
+def _fly(companion_extra=(), plant_extra=()):
+    with sitl(plant_extra=plant_extra, companion_extra=companion_extra) as run:
+        run.wait_sim_time(1.5)
+        t0 = run.release_time()
+        run.wait_sim_time(t0 + RUN_S)
+        return errors_after_release(run), run.companion.output()
+
+
+@pytest.fixture(scope="module")
+def rates_run():
+    return _fly(("--output-mode", "rates"))
+
+
+def _assert_case1_converged(result):
+    (t, err, yaw_err, _), log = result
+    after = t >= 20.0
+    assert after.sum() > 50, "the run did not reach t = 20 s"
+    assert err[after].max() <= 0.05, (err[after].max(), log[-2000:])
+    assert np.abs(yaw_err[after]).max() <= 0.02
+
+
+def test_case1_rates_mode_converges(rates_run):
+    _assert_case1_converged(rates_run)
+    assert "torque_saturations=0" in rates_run[1]
+
+
+def test_case1_torque_mode_converges_and_matches_rates_mode(rates_run):
+    torque_run = _fly(("--output-mode", "torque"))
+    _assert_case1_converged(torque_run)
+    (t_r, _, _, p_r), (t_t, _, _, p_t) = rates_run[0], torque_run[0]
+    n = min(len(t_r), len(t_t))
+    assert np.allclose(t_r[:n], t_t[:n])
+    difference = np.linalg.norm(p_r[:n] - p_t[:n], axis=1).max()
+    print(f"largest rates-vs-torque position difference: {difference:.2e} m")
+    assert difference < 1e-3
+
+
+@pytest.mark.parametrize("encoding", ["jpeg", "ros2"])
+def test_case1_with_jpeg_and_ros2_frames(encoding):
+    _assert_case1_converged(_fly(("--encoding", encoding), ("--frame-encoding", encoding)))
