@@ -99,9 +99,9 @@ class DetectionConfig:
 class TargetConfig:
     """Desired features ``s* = [x_n, y_n, a_n, alpha]`` and their scale (Z* m, a*), or a taught ``file``."""
 
-    s_star: tuple[float, float, float, float] = (0.0025, -0.015, 0.5, -0.30803897)
+    s_star: tuple[float, float, float, float] = (0.0025, -0.0175, 0.5, -0.13588217)
     z_star_m: float = 0.5
-    a_star: float = 0.4895
+    a_star: float = 0.5686
     file: str = ""
 
 

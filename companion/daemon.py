@@ -196,6 +196,7 @@ class Companion:
         if self._last_imu_us is not None and t_us < self._last_imu_us - 1_000_000:
             log_event("fcu_clock_reset", logging.WARNING, before_us=self._last_imu_us, now_us=t_us)
             self._feature_fc_time, self.announced_stamp_us = None, -1
+            self.supervisor.on_fcu_restart()
         dt = 0.001 if self._last_imu_us is None or t_us <= self._last_imu_us else (t_us - self._last_imu_us) * 1e-6
         self._last_imu_us = t_us
         if self.config.clock.lockstep and 0 <= self.announced_stamp_us <= t_us:

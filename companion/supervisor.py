@@ -78,6 +78,12 @@ class Supervisor:
         if wall_s - self._last_heartbeat_wall > self.failsafe.fcu_timeout_s:
             self._go(State.WAIT_FCU, f"FCU heartbeat lost for {self.failsafe.fcu_timeout_s:g} s: stop streaming")
 
+    def on_fcu_restart(self) -> None:
+        """The FCU's clock went back: it rebooted, so the start-up sequence begins again."""
+        if self.state not in (State.WAIT_FCU, State.STOPPED):
+            self._go(State.WAIT_FEATURES, "FCU restarted")
+        self._pending = ()
+
     def on_ack(self, request: str, accepted: bool, fc_time_s: float) -> None:
         if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:
             if self.startup.arm:

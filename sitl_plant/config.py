@@ -101,7 +101,7 @@ class PlantConfig:
     rotors: Rotors = field(default_factory=lambda: Rotors(min_thrust_n=0.0, max_thrust_n=6.0))
     camera: PinholeCamera = field(default_factory=PinholeCamera)
     sensing: Sensing = field(default_factory=Sensing)
-    landmarks: Landmarks = field(default_factory=lambda: Landmarks(((0.20, 0.02, 0.0), (0.03, 0.15, 0.0), (-0.17, 0.05, 0.0), (-0.05, -0.16, 0.0))))
+    landmarks: Landmarks = field(default_factory=lambda: Landmarks(((0.24, 0.03, 0.0), (0.05, 0.12, 0.0), (-0.22, 0.04, 0.0), (-0.06, -0.12, 0.0))))
     imu: ImuNoise = field(default_factory=ImuNoise)
     telemetry: Telemetry = field(default_factory=Telemetry)
     flight_controller: FcParams = field(default_factory=FcParams)

@@ -65,9 +65,11 @@ PARAMS = [
     _Param("SIM_STEP_S", "sim", "step_s", writable=False),
     _Param("SIM_IMU_RATE_HZ", "sim", "imu_rate_hz", writable=False),
     _Param("SIM_LOCKSTEP", "sim", "lockstep", writable=False),
+    _Param("SIM_CAM_STALL_S", "fault", "camera_stall_s"),
 ]
 """FC_TRQ_MAX_R/P/Y are the FRD roll/pitch/yaw torques (N m) of a normalized actuator control of 1;
-FC_RATE_K_X/Y/Z the rate-loop gains (N m per rad/s, FLU axes: the same magnitudes in FRD)."""
+FC_RATE_K_X/Y/Z the rate-loop gains (N m per rad/s, FLU axes: the same magnitudes in FRD).
+SIM_CAM_STALL_S is fault injection: setting it to S stops the camera for S seconds of sim time."""
 
 
 class MavlinkServer:
@@ -265,6 +267,8 @@ class MavlinkServer:
     # ---- parameters ---------------------------------------------------------------
     def _param_value(self, param: _Param) -> float:
         p = self.plant
+        if param.section == "fault":
+            return max(0.0, p.camera_stalled_until_s - p.time_s)
         if param.section == "fc":
             value = getattr(p.fc.params, param.field)
         else:
@@ -305,6 +309,8 @@ class MavlinkServer:
         value = float(msg.param_value)
         if not param.writable or not math.isfinite(value) or value < 0:
             self.plant.fc.events.append(f"param {param.name} refused: {'read-only' if not param.writable else 'bad value'}")
+        elif param.section == "fault":
+            self.plant.stall_camera(value)
         else:
             fc_params = self.plant.fc.params
             if param.index is None:

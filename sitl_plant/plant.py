@@ -53,6 +53,7 @@ class Plant:
         self.touchdown_speeds_m_s: list[float] = []
         self.saturated_steps = 0
         self.frame_seq = 0
+        self.camera_stalled_until_s = -1.0
         self.last_thrust_n = 0.0
         self.last_torque_nm = np.zeros(3)
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
@@ -74,7 +75,13 @@ class Plant:
         return -self.config.vehicle.gravity_m_s2 * gravity_direction(self.state.quat)
 
     def frame_due(self) -> bool:
-        return self.k % self._image_every == 0
+        """A frame is taken every image period, except during an injected camera stall."""
+        return self.k % self._image_every == 0 and self.time_s >= self.camera_stalled_until_s
+
+    def stall_camera(self, seconds: float) -> None:
+        """Fault injection: publish no frames for the next ``seconds`` of sim time."""
+        self.camera_stalled_until_s = self.time_s + seconds
+        self.fc.events.append(f"fault: camera stalled for {seconds:g} s")
 
     def render(self) -> Frame:
         """The camera frame of the current step (and its sequence number)."""

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sitl_plant.case import load_case
+from sitl_plant.mavlink_server import PARAMS
 from tests.processes import free_port, free_tcp_port, plant_args, running
 
 HOVER_CASE = Path(__file__).parent / "cases" / "hover1m.toml"
@@ -28,7 +29,7 @@ def mavproxy_path(tmp_path_factory):
 
 def test_mavproxy_connects_and_sees_the_vehicle_online(mavproxy_path, tmp_path):
     port = free_port()
-    wanted = ["Detected vehicle 1:1", "online system 1", "Mode STABILIZED", "Received 18 parameters"]
+    wanted = ["Detected vehicle 1:1", "online system 1", "Mode STABILIZED", f"Received {len(PARAMS)} parameters"]
     mavproxy = [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{port}", "--daemon",
                 "--non-interactive", "--nowait", "--default-modules=link,param,mode", "--cmd=set heartbeat 1"]
     with running(plant_args(port, free_tcp_port())):

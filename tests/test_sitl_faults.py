@@ -1,0 +1,73 @@
+"""Fault injection on the two-process SITL: camera stall, SIGTERM mid-flight, flight-controller restart."""
+
+import signal
+import time
+
+import numpy as np
+
+from companion.mavlink_io import mavutil
+from tests.processes import Process, hello, wait_for
+from tests.sitl_run import errors_after_release, sitl
+
+mav = mavutil.mavlink
+AUTO_LAND = (4 << 16) | (6 << 24)
+OFFBOARD = 6 << 16
+
+
+def _status_count(log: str, key: str) -> int:
+    lines = [line for line in log.splitlines() if "event=status" in line]
+    fields = dict(item.split("=", 1) for item in lines[-1].split() if "=" in item)
+    return int(fields.get(key, 0))
+
+
+def test_one_second_camera_stall_holds_level_then_recovers_and_converges():
+    with sitl() as run:
+        run.wait_sim_time(1.5)
+        t0 = run.release_time()
+        run.wait_sim_time(t0 + 8.0)
+        gcs = run.observer()
+        hello(gcs)
+        gcs.mav.param_set_send(1, 1, b"SIM_CAM_STALL_S", 1.0, mav.MAV_PARAM_TYPE_REAL32)
+        wait_for(gcs, "STATUSTEXT", 5.0, lambda m: "camera stalled" in m.text)
+        run.wait_sim_time(t0 + 24.0)
+        t, err, yaw_err, _ = errors_after_release(run)
+        run.companion.stop()
+        log = run.companion.output()
+    assert "features stale" not in log  # 1 s < stale_land_s: no LAND
+    held = _status_count(log, "output_hold")
+    assert 700 <= held <= 900, held  # 1 s stall - 0.2 s before holding, at 1 kHz
+    assert err[t >= 22.0].max() <= 0.05
+    assert np.abs(yaw_err[t >= 22.0]).max() <= 0.02
+
+
+def test_sigterm_mid_flight_requests_land_and_exits_cleanly_within_2s():
+    with sitl() as run:
+        run.wait_sim_time(1.5)
+        run.wait_sim_time(run.release_time() + 5.0)
+        gcs = run.observer()
+        hello(gcs)
+        run.companion.popen.send_signal(signal.SIGTERM)
+        started = time.monotonic()
+        code = run.companion.popen.wait(5.0)
+        elapsed = time.monotonic() - started
+        wait_for(gcs, "HEARTBEAT", 5.0, lambda m: m.custom_mode == AUTO_LAND)
+        log = run.companion.output()
+    assert code == 0 and elapsed < 2.0, (code, elapsed)
+    assert "event=request what=land" in log and "event=stop exit_code=0" in log
+
+
+def test_flight_controller_restart_is_reconnected():
+    with sitl() as run:
+        run.wait_sim_time(1.5)
+        run.wait_sim_time(run.release_time() + 3.0)
+        run.plant.stop()
+        time.sleep(4.0)  # longer than fcu_timeout_s: the companion must notice the loss
+        restarted = Process(run.plant_args)
+        try:
+            gcs = run.observer()
+            hello(gcs, 20.0)
+            wait_for(gcs, "HEARTBEAT", 30.0, lambda m: m.custom_mode == OFFBOARD and m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+            log = run.companion.output()
+        finally:
+            restarted.stop()
+    assert "to=WAIT_FCU" in log and log.count("to=ACTIVE") == 2, log[-3000:]
