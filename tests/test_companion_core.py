@@ -1,0 +1,132 @@
+"""Companion core without I/O: supervisor rules, setpoint mapping, gravity filter, configuration."""
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import FailsafeConfig, OutputConfig, StartupConfig, load_companion_config
+from companion.gravity import ComplementaryGravity, gravity_from_attitude
+from companion.rotations import quat_from_euler, quat_integrate
+from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
+from companion.supervisor import State, Supervisor
+from companion.tomlconfig import ConfigError
+from tests.conftest import ROOT
+
+
+def _supervisor(arm=True):
+    return Supervisor(StartupConfig(stream_before_offboard_s=1.0, arm=arm, retry_s=0.5), FailsafeConfig())
+
+
+def test_start_up_sequence_waits_streams_then_asks_offboard_and_arm():
+    sup = _supervisor()
+    assert sup.tick(0.0, 0.0, False).output == "none"  # no FCU yet
+    sup.on_fcu_heartbeat(0.0)
+    assert sup.state == State.WAIT_FEATURES and sup.tick(0.0, None, False).output == "none"
+    assert sup.tick(0.1, 0.0, False).output == "control" and sup.state == State.STREAMING
+    assert sup.tick(0.9, 0.01, False).requests == ()
+    d = sup.tick(1.1, 0.01, False)
+    assert d.requests == ("offboard",) and sup.state == State.OFFBOARD_PENDING
+    assert sup.tick(1.2, 0.01, False).requests == ()  # no retry before retry_s
+    assert sup.tick(1.7, 0.01, False).requests == ("offboard",)  # retried
+    sup.on_ack("offboard", True, 1.7)
+    assert sup.tick(1.71, 0.0, False).requests == ("arm",)
+    sup.on_ack("arm", True, 1.72)
+    assert sup.state == State.ACTIVE
+
+
+def test_stale_or_rejected_features_hold_then_land():
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0)
+    sup.tick(0.0, 0.0, False)
+    assert sup.tick(0.1, 0.1, True).output == "hold"  # a rejected frame
+    assert sup.tick(0.3, 0.25, False).output == "hold"  # older than 200 ms
+    assert sup.tick(0.4, 0.0, False).output == "control"
+    d = sup.tick(3.0, 2.1, False)
+    assert d.output == "none" and d.requests == ("land",) and sup.state == State.LANDING
+
+
+def test_fcu_loss_restart_and_stop():
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0)
+    sup.tick(0.0, 0.0, False)
+    sup.check_fcu(2.9)
+    assert sup.state == State.STREAMING
+    sup.check_fcu(3.1)
+    assert sup.state == State.WAIT_FCU and sup.tick(0.1, 0.0, False).output == "none"
+    sup.on_fcu_heartbeat(4.0)
+    sup.tick(0.2, 0.0, False)
+    sup.on_fcu_restart()
+    assert sup.state == State.WAIT_FEATURES
+    sup.tick(0.3, 0.0, False)
+    assert sup.stop() == ("land",) and sup.state == State.STOPPED
+    assert _supervisor().stop() == ()
+
+
+def test_rate_mapping_inverts_the_fc_rate_loop_in_frd():
+    mapper = SetpointMapper(OutputConfig(mode="rates", thrust_max_n=24.0, rate_gain_nm_s=(0.6, 0.6, 1.0)))
+    gyro = np.array([0.1, -0.2, 0.3])
+    cmd = mapper.map(12.0, np.array([0.06, 0.12, -0.5]), gyro)
+    assert isinstance(cmd, RateCommand) and cmd.thrust_norm == pytest.approx(0.5)
+    flu = gyro + np.array([0.1, 0.2, -0.5])
+    np.testing.assert_allclose(cmd.rates_frd_rad_s, [flu[0], -flu[1], -flu[2]])
+
+
+def test_torque_mapping_normalizes_and_counts_saturation():
+    mapper = SetpointMapper(OutputConfig(mode="torque", torque_max_nm=(2.0, 2.0, 0.5)))
+    cmd = mapper.map(30.0, np.array([1.0, -1.0, 0.25]), np.zeros(3))
+    assert isinstance(cmd, TorqueCommand)
+    np.testing.assert_allclose(cmd.torque_frd_norm, [0.5, 0.5, -0.5])
+    assert cmd.thrust_norm == 1.0 and mapper.thrust_saturations == 1
+    cmd = mapper.map(5.0, np.array([10.0, 0.0, 0.0]), np.zeros(3))
+    assert cmd.torque_frd_norm[0] == 1.0 and mapper.torque_saturations == 1
+
+
+def test_complementary_filter_tracks_attitude_from_gyro_and_accelerometer():
+    rng = np.random.default_rng(0)
+    filt = ComplementaryGravity(accel_gain_1_s=0.5)
+    q = quat_from_euler(0.05, -0.03, 0.4)
+    bias = np.array([0.01, -0.01, 0.0])
+    worst = 0.0
+    for k in range(20000):
+        t = k * 1e-3
+        omega = np.array([0.3 * math.sin(t), 0.2 * math.cos(0.7 * t), 0.1])
+        q = quat_integrate(q, omega, 1e-3)
+        truth = gravity_from_attitude(q)
+        accel = -9.81 * truth + rng.normal(0, 0.05, 3)  # hovering: specific force opposes gravity
+        y = filt.update(omega + bias, accel, 1e-3)
+        if t > 5.0:
+            worst = max(worst, math.acos(min(1.0, float(y @ truth))))
+    assert worst < 0.03  # rad, with a 0.01 rad/s gyro bias and no heading information
+
+
+def test_config_precedence_flags_over_environment_over_file(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[output]\nmode = "torque"\n[mavlink]\nurl = "udpout:127.0.0.1:1"\n[failsafe]\nstale_hold_s = 0.3\n')
+    env = {"IBVS_MAVLINK_URL": "udpout:127.0.0.1:2", "IBVS_FAILSAFE_STALE_HOLD_S": "0.4", "HOME": "/x"}
+    config = load_companion_config(path, environ=env, overrides={"mavlink": {"url": "udpout:127.0.0.1:3"}})
+    assert config.output.mode == "torque"
+    assert config.failsafe.stale_hold_s == 0.4
+    assert config.mavlink.url == "udpout:127.0.0.1:3"
+
+
+@pytest.mark.parametrize(
+    "text, env, message",
+    [
+        ("[output]\nmode = 'thrust'\n", {}, r"\[output\] mode: expected one of"),
+        ("[outptu]\nmode = 'rates'\n", {}, "unknown table"),
+        ("[failsafe]\nstale_hold_s = 3.0\n", {}, "stale_hold_s < stale_land_s"),
+        ("", {"IBVS_NOPE_X": "1"}, "IBVS_NOPE_X"),
+        ("[controller]\nk_spring = [1.0, 2.0]\n", {}, "expected 3 values"),
+    ],
+)
+def test_bad_configuration_names_the_key(tmp_path, text, env, message):
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_companion_config(path, environ=env)
+
+
+def test_shipped_configs_load():
+    for name in ("companion.toml", "sitl/companion.toml"):
+        load_companion_config(ROOT / "configs" / name, environ={})

@@ -1,0 +1,154 @@
+"""ibvs-companion as a process against a pymavlink flight-controller peer and a Zenoh camera publisher.
+
+The test plays the FCU on a real UDP socket (udpin, as a flight controller's
+companion port) and the camera on a real Zenoh session; the companion cannot
+tell it from sitl-plant or PX4.
+"""
+
+import math
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from companion.image_wire import Frame, encode_frame
+from companion.mavlink_frames import quat_enu_flu_to_ned_frd
+from companion.mavlink_io import mavutil, open_link
+from companion.zenoh_session import open_session
+from sitl_plant.render import Renderer
+from tests.processes import free_port, free_tcp_port, running
+
+mav = mavutil.mavlink
+
+
+class Camera(threading.Thread):
+    """Publishes rendered frames of a fixed pose at 30 Hz until stopped."""
+
+    def __init__(self, session, case, position):
+        super().__init__(daemon=True)
+        self.pub = session.declare_publisher("ibvs/camera/image")
+        self.image = Renderer(case.camera, case.landmarks.array).render(np.asarray(position, float), case.goal.quat)
+        self.stop = threading.Event()
+
+    def run(self):
+        seq = 0
+        while not self.stop.is_set():
+            self.pub.put(encode_frame(Frame(self.image, seq * 33_000_000, seq)))
+            seq += 1
+            time.sleep(0.033)
+
+
+class Fcu:
+    """A minimal flight controller on MAVLink: heartbeats, attitude and IMU at 200 Hz, acks everything."""
+
+    def __init__(self, port):
+        self.link = open_link(f"udpin:127.0.0.1:{port}", 1, 1)
+        self.t_us = 0
+        self.received = []
+
+    def step(self, gyro_frd=(0.0, 0.0, 0.0), quat=None):
+        self.t_us += 5000
+        q = quat_enu_flu_to_ned_frd(np.array([1.0, 0, 0, 0])) if quat is None else quat
+        if self.t_us % 1_000_000 == 0 or self.t_us == 5000:
+            self.link.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 7 << 16, 3)
+        self.link.mav.attitude_quaternion_send(self.t_us // 1000, *q, 0, 0, 0)
+        self.link.mav.highres_imu_send(self.t_us, 0.0, 0.0, -9.81, *gyro_frd, 0, 0, 0, 0, 0, 0, 0, 0b111111)
+        end = time.monotonic() + 0.005
+        while time.monotonic() < end:
+            msg = self.link.recv_match(blocking=True, timeout=0.001)
+            if msg is None:
+                continue
+            self.received.append(msg)
+            if msg.get_type() == "COMMAND_LONG":
+                self.link.mav.command_ack_send(msg.command, 0, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def setpoints(self):
+        return [m for m in self.received if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+
+@pytest.fixture
+def companion_vs_peers(case1):
+    mav_port, zenoh_port = free_port(), free_tcp_port()
+    fcu = Fcu(mav_port)
+    with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
+        camera = Camera(session, case1, (0.05, 0.0, 0.6))
+        camera.start()
+        args = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
+                "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]
+        with running(args) as proc:
+            yield fcu, proc, camera
+        camera.stop.set()
+        camera.join()
+    fcu.link.close()
+
+
+def test_companion_heartbeats_as_an_onboard_computer_streams_and_asks_for_offboard(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and not any(m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM
+                                                  for m in fcu.received):
+        fcu.step()
+    hb = next(m for m in fcu.received if m.get_type() == "HEARTBEAT")
+    assert (hb.type, hb.autopilot, hb.get_srcComponent()) == (18, 8, 191)
+    setpoints = fcu.setpoints()
+    assert len(setpoints) > 200, proc.output()
+    assert all(sp.type_mask == 128 for sp in setpoints)
+    # stamped with the IMU sample it answers
+    assert {sp.time_boot_ms for sp in setpoints} <= set(range(0, fcu.t_us // 1000 + 1, 5))
+    modes = [m for m in fcu.received if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE]
+    assert modes and (modes[0].param1, modes[0].param2) == (1, 6)
+    # >= 1 s of stream before asking for OFFBOARD
+    first_sp = fcu.received.index(setpoints[0])
+    assert sum(1 for m in fcu.received[first_sp:fcu.received.index(modes[0])] if m.get_type() == "SET_ATTITUDE_TARGET") >= 200
+    # displaced +x: torque about FLU y < 0, so the FRD pitch-rate setpoint is positive (thrust tilts to -x)
+    assert setpoints[-1].body_pitch_rate > 0
+
+
+def test_nan_gyro_and_garbage_bytes_produce_no_output_and_no_crash(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
+        fcu.step()
+    assert len(fcu.setpoints()) >= 50, proc.output()
+    for _ in range(20):
+        fcu.step(gyro_frd=(math.nan, 0.0, 0.0))
+    nan_stamps = set(range(fcu.t_us // 1000 - 95, fcu.t_us // 1000 + 1, 5))
+    fcu.link.write(b"\xfd\x10\x00\x00garbage" * 50)
+    for _ in range(40):
+        fcu.step()
+    late = [sp for sp in fcu.setpoints() if sp.time_boot_ms in nan_stamps]
+    assert late == []
+    assert any(sp.time_boot_ms > max(nan_stamps) for sp in fcu.setpoints())
+    assert all(math.isfinite(sp.thrust) and math.isfinite(sp.body_roll_rate) for sp in fcu.setpoints())
+    assert proc.popen.poll() is None
+    out = proc.output()
+    assert "event=nan_output" in out and out.count("event=nan_output") == 1  # logged once, counted
+
+
+def test_fcu_heartbeat_loss_stops_the_stream(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
+        fcu.step()
+    # keep sending IMU but no heartbeat for longer than fcu_timeout_s (3 s)
+    fcu.t_us = fcu.t_us - fcu.t_us % 1_000_000 + 5000
+    end = time.monotonic() + 4.5
+    while time.monotonic() < end:
+        fcu.t_us += 5000
+        fcu.link.mav.attitude_quaternion_send(fcu.t_us // 1000, 1, 0, 0, 0, 0, 0, 0)
+        fcu.link.mav.highres_imu_send(fcu.t_us, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 63)
+        msg = fcu.link.recv_match(blocking=True, timeout=0.005)
+        if msg is not None:
+            fcu.received.append(msg)
+    time.sleep(0.2)
+    count = len(fcu.setpoints())
+    for _ in range(50):
+        fcu.t_us += 5000
+        fcu.link.mav.highres_imu_send(fcu.t_us, 0, 0, -9.81, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 63)
+        msg = fcu.link.recv_match(blocking=True, timeout=0.005)
+        if msg is not None:
+            fcu.received.append(msg)
+    assert len(fcu.setpoints()) == count
+    assert "to=WAIT_FCU" in proc.output()
