@@ -6,7 +6,9 @@ ATTITUDE_QUATERNION, HIGHRES_IMU, CAMERA_TRIGGER, COMMAND_ACK over MAVLink.
 Outputs: SET_ATTITUDE_TARGET (rates + thrust) or SET_ACTUATOR_CONTROL_TARGET
 (torque + thrust), one per HIGHRES_IMU sample, stamped with its time; a 1 Hz
 HEARTBEAT as an onboard controller (type 18, autopilot 8, component 191);
-STATUSTEXT on every state change. Logs go to stderr as ``key=value`` lines.
+STATUSTEXT on every state change; each frame's features as JSON on
+``<ns>/companion/features`` (``stamp_ns``, ``s``, normalized ``points``, or
+``rejected`` with the reason). Logs go to stderr as ``key=value`` lines.
 
 Frames are decoded and measured in Zenoh's callback thread; the control step
 runs in the main thread on each IMU sample with the latest features held.
@@ -19,6 +21,7 @@ opened; 4 ``teach`` saw no valid frame in time.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import select
@@ -122,6 +125,7 @@ class Companion:
         self._last_imu_us: int | None = None
         self.counts = Counter()
         self._logged = set()
+        self.features_pub = None
 
     def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor:
         c = self.config
@@ -140,9 +144,14 @@ class Companion:
         if self.extractor is None:
             return
         try:
-            self.store.put(self.extractor.measure(frame.image, frame.stamp_ns))
+            result = self.extractor.measure(frame.image, frame.stamp_ns)
         except Exception as exc:  # a frame must never take the daemon down
-            self.store.put(Rejected(f"measurement failed: {exc}", frame.stamp_ns))
+            result = Rejected(f"measurement failed: {exc}", frame.stamp_ns)
+        self.store.put(result)
+        if self.features_pub is not None:
+            self.features_pub.put(json.dumps(
+                {"stamp_ns": frame.stamp_ns, "rejected": result.reason} if isinstance(result, Rejected) else
+                {"stamp_ns": frame.stamp_ns, "s": result.s.tolist(), "points": result.points.tolist()}).encode())
 
     def on_info(self, sample) -> None:
         if self.extractor is not None and self.config.camera.source == "config":
@@ -278,6 +287,7 @@ class Companion:
             session.close()
             log_event("endpoint_error", logging.ERROR, what="mavlink", reason=f'"{exc}"')
             return 3
+        self.features_pub = session.declare_publisher(f"{c.zenoh.namespace.strip('/')}/companion/features")
         session.declare_subscriber(c.zenoh.image, self.on_frame)
         session.declare_subscriber(c.zenoh.info, self.on_info)
         log_event("start", mavlink=c.mavlink.url, zenoh=",".join(c.zenoh.connect + c.zenoh.listen), image=c.zenoh.image,

@@ -7,6 +7,7 @@ trajectories of the landmarks (px), start o, end x, desired view +.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import matplotlib
@@ -18,7 +19,21 @@ import numpy as np  # noqa: E402
 from sitl_plant.camera import PinholeCamera  # noqa: E402
 from sitl_plant.closed_loop import Trajectory  # noqa: E402
 
-__all__ = ["write_figure"]
+__all__ = ["write_figure", "track_points"]
+
+
+def track_points(frames: np.ndarray) -> np.ndarray:
+    """Reorder each frame's points (M, n, 2) to follow the previous frame's (the moments need no
+    correspondence, the plot does): the permutation with the smallest total displacement."""
+    out = np.array(frames, dtype=float, copy=True)
+    n = out.shape[1] if out.ndim == 3 else 0
+    if n == 0 or n > 7:
+        return out
+    perms = np.array(list(itertools.permutations(range(n))))
+    for k in range(1, len(out)):
+        cost = np.linalg.norm(out[k][perms] - out[k - 1][None], axis=2).sum(axis=1)
+        out[k] = out[k][perms[int(np.argmin(cost))]]
+    return out
 
 
 def write_figure(run: Trajectory, camera: PinholeCamera, desired_points: np.ndarray, title: str, path: Path) -> Path:
@@ -48,7 +63,7 @@ def write_figure(run: Trajectory, camera: PinholeCamera, desired_points: np.ndar
 
     ax = axes[1, 1]
     if run.image_points.size:
-        pixels = camera.to_pixels(run.image_points)
+        pixels = camera.to_pixels(track_points(run.image_points))
         for k in range(pixels.shape[1]):
             line = ax.plot(pixels[:, k, 0], pixels[:, k, 1], lw=1)[0]
             ax.plot(*pixels[0, k], "o", color=line.get_color())

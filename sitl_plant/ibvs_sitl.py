@@ -1,13 +1,18 @@
-"""``ibvs-sitl``: run a case closed loop and report it.
+"""``ibvs-sitl``: closed-loop SITL runs of the paper's cases, and their reproduction report.
 
-``ibvs-sitl run [CASE]`` runs the case (default ``configs/cases/case1.toml``)
-with the in-process loop of :mod:`sitl_plant.closed_loop`, shows progress on
-stderr, prints a summary table (or ``--json``: one JSON object on stdout), and
-writes ``runs/<case>-<UTC time>/`` with ``telemetry.npz``, ``summary.json`` and
-``figure.png``.
+``ibvs-sitl run [CASE]`` (default ``configs/cases/case1.toml``) starts
+``sitl-plant`` and ``ibvs-companion`` as separate processes (lockstep, free
+loopback ports, Zenoh peer to peer or ``--zenoh-router``), shows progress on
+stderr (sim time, real-time factor), prints a summary table (``--json``: one
+JSON object on stdout) and writes ``runs/<case>-<mode>-<UTC time>/`` with
+``telemetry.npz``, ``summary.json``, ``figure.png`` and both processes' logs.
+``--in-process`` runs the same case in one process without I/O (fast; for
+sweeps). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes
+``docs/reproduction.md``.
 
-Exit codes: 0 the run finished (converged or not: see the summary), 2 bad
-arguments or case file.
+Exit codes: 0 the run finished (converged or not: see the summary), 1 a child
+process failed (its exit code and last log lines are printed), 2 bad
+arguments or case file, 130 interrupted (every child is ended).
 """
 
 from __future__ import annotations
@@ -20,46 +25,17 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
 from companion.tomlconfig import ConfigError
-from sitl_plant.case import Case, load_case
-from sitl_plant.closed_loop import Trajectory, simulate
-from sitl_plant.figure import write_figure
+from sitl_plant.case import load_case
+from sitl_plant.closed_loop import simulate
 from sitl_plant.metrics import summarize
+from sitl_plant.orchestrator import CONFIGS, ChildFailed, SitlOptions, run_sitl, write_run_folder
 
-__all__ = ["main", "run_case"]
+__all__ = ["main", "format_table"]
 
-DEFAULT_CASE = Path(__file__).resolve().parent.parent / "configs" / "cases" / "case1.toml"
-
-
-def run_case(case: Case, out_root: Path, show_progress: bool = True) -> tuple[dict, Path, Trajectory]:
-    """Simulate ``case``, write its run folder under ``out_root``; return (summary, folder, run)."""
-    bar = tqdm(total=case.info.duration_s, unit="sim s", file=sys.stderr, disable=not show_progress,
-               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}{postfix}]")
-    started = time.perf_counter()
-
-    def progress(sim_time_s: float) -> None:
-        elapsed = time.perf_counter() - started
-        bar.update(sim_time_s - bar.n)
-        bar.set_postfix_str(f"{sim_time_s / max(elapsed, 1e-9):.1f}x real time", refresh=False)
-
-    run = simulate(case, progress)
-    wall = time.perf_counter() - started
-    bar.update(case.info.duration_s - bar.n)
-    bar.close()
-    summary = summarize(run, case.info.name, wall)
-
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    folder = Path(out_root) / f"{case.info.name}-{stamp}"
-    folder.mkdir(parents=True, exist_ok=True)
-    arrays = {f.name: getattr(run, f.name) for f in dataclasses.fields(run)}
-    np.savez_compressed(folder / "telemetry.npz", **arrays)
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    desired = case.camera.normalized(case.landmarks.array, np.array(case.goal.position_m), case.goal.quat)
-    write_figure(run, case.camera, desired, f"{case.info.name}: {case.info.description}", folder / "figure.png")
-    return summary, folder, run
+DEFAULT_CASE = CONFIGS / "cases" / "case1.toml"
 
 
 def format_table(summary: dict) -> str:
@@ -69,10 +45,50 @@ def format_table(summary: dict) -> str:
         if isinstance(value, float):
             value = f"{value:.4g}"
         elif isinstance(value, list):
-            value = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in value) or "none"
+            value = "; ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in value) or "none"
         rows.append((key, str(value)))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def _refresh_s() -> float:
+    """Progress refresh: smooth on a terminal, a line every 5 s in a log."""
+    return 0.2 if sys.stderr.isatty() else 5.0
+
+
+def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool) -> tuple[dict, Path]:
+    case = load_case(case_path)
+    if duration is not None:
+        case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
+    bar = tqdm(total=case.info.duration_s, unit="sim s", file=sys.stderr, disable=not show, mininterval=_refresh_s(),
+               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}{postfix}]")
+    started = time.perf_counter()
+
+    def progress(sim_time_s: float) -> None:
+        bar.update(sim_time_s - bar.n)
+        bar.set_postfix_str(f"{sim_time_s / max(time.perf_counter() - started, 1e-9):.1f}x real time", refresh=False)
+
+    run = simulate(case, progress)
+    bar.update(case.info.duration_s - bar.n)
+    bar.close()
+    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process")
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    return summary, write_run_folder(case, run, summary, out_root / f"{case.info.name}-in-process-{stamp}")
+
+
+def _sitl(case_path: str, options: SitlOptions, out_root: Path, show: bool) -> tuple[dict, Path]:
+    bar = tqdm(total=1.0, unit="sim s", file=sys.stderr, disable=not show, mininterval=_refresh_s(),
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}{postfix}]")
+
+    def progress(sim_s: float, total_s: float, rtf: float) -> None:
+        bar.total = total_s
+        bar.update(min(sim_s, total_s) - bar.n)
+        bar.set_postfix_str(f"{rtf:.2f}x real time", refresh=False)
+
+    try:
+        return run_sitl(case_path, options, out_root, progress)
+    finally:
+        bar.close()
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -81,29 +97,53 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run one case closed loop")
     run.add_argument("case", nargs="?", default=str(DEFAULT_CASE), help="case file (default: Case 1)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    run.add_argument("--duration", type=float, help="override the case duration (s)")
+    run.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
+    run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
+    run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
+    run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    batch = sub.add_parser("batch", help="run cases in parallel and write docs/reproduction.md")
+    batch.add_argument("cases", nargs="*", help="case files (default: the paper's Cases 1-7)")
+    batch.add_argument("--jobs", type=int, default=2)
+    batch.add_argument("--out", default="runs")
+    batch.add_argument("--report", default="docs/reproduction.md")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "batch":
+        from sitl_plant.batch import run_batch
+
+        return run_batch(args.cases, args.jobs, Path(args.out), Path(args.report))
+    if args.duration is not None and not args.duration > 0:
+        print("ibvs-sitl: --duration must be > 0", file=sys.stderr)
+        return 2
+    show = not args.no_progress and not args.json
     try:
-        case = load_case(args.case)
-        if args.duration is not None:
-            if not args.duration > 0:
-                raise ConfigError("--duration must be > 0")
-            case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=args.duration))
+        load_case(args.case)
+        if args.in_process:
+            summary, folder = _in_process(args.case, args.duration, Path(args.out), show)
+        else:
+            options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
+                                  zenoh_router=args.zenoh_router)
+            summary, folder = _sitl(args.case, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)
         return 2
-    summary, folder, _ = run_case(case, Path(args.out), show_progress=not args.no_progress and not args.json)
+    except ChildFailed as exc:
+        print(f"ibvs-sitl: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("ibvs-sitl: interrupted; every child process was ended", file=sys.stderr)
+        return 130
     if args.json:
         print(json.dumps(summary))
     else:
         print(format_table(summary))
-        print(f"\nwrote {folder}/ (telemetry.npz, summary.json, figure.png)")
+        print(f"\nwrote {folder}/")
     return 0
 
 

@@ -81,6 +81,7 @@ class MavlinkServer:
         self.plant = plant
         self.links = [open_link(u, 1, mav.MAV_COMP_ID_AUTOPILOT1, signing_key) for u in urls]
         self.rejected = Counter()
+        self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
         c = plant.config.telemetry
         self._every = {
@@ -107,6 +108,8 @@ class MavlinkServer:
         for text in self.plant.fc.events:
             severity = mav.MAV_SEVERITY_CRITICAL if "failsafe" in text else mav.MAV_SEVERITY_WARNING if "refused" in text else mav.MAV_SEVERITY_INFO
             log.info("statustext: %s", text)
+            for listener in self.event_listeners:
+                listener(self.plant.time_us, text)
             self._send("statustext_send", severity, text[:50].encode())
         self.plant.fc.events.clear()
 

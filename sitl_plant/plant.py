@@ -11,6 +11,8 @@ from 0 in both cases.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from companion.image_wire import Frame
@@ -39,7 +41,10 @@ class Plant:
         r = config.rotors
         self.mixer = Mixer(r.arm_m, r.torque_ratio_m, RotorLimits(r.min_thrust_n, r.max_thrust_n))
         self.imu = Imu(config.imu, seed=config.seed)
-        self.renderer = Renderer(config.camera, config.landmarks.array, config.render)
+        render = config.render
+        if config.sensing.noise_px > 0:  # a case's point noise, drawn into the frames
+            render = dataclasses.replace(render, point_noise_px=config.sensing.noise_px)
+        self.renderer = Renderer(config.camera, config.landmarks.array, render)
         self._render_rng = np.random.default_rng(config.seed + 1)
         gear = config.ground.gear_height_m
         if config.start is None:
@@ -85,8 +90,8 @@ class Plant:
 
     def render(self) -> Frame:
         """The camera frame of the current step (and its sequence number)."""
-        noise = self.config.render.pixel_noise
-        img = self.renderer.render(self.state.position_m, self.state.quat, self._render_rng if noise > 0 else None)
+        rng = self._render_rng if self.renderer.settings.noisy else None
+        img = self.renderer.render(self.state.position_m, self.state.quat, rng)
         frame = Frame(img, stamp_ns=self.time_us * 1000, seq=self.frame_seq)
         self.frame_seq += 1
         return frame

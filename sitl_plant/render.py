@@ -6,6 +6,11 @@ flat disc of ``landmark_radius_m`` on the ground, drawn as its exact
 perspective outline (a 48-gon) on a ``supersample``-times finer patch and
 area-averaged down, so its brightness-weighted centroid is sub-pixel
 accurate. Output: mono8 (H, W). Pixel centres are at integer coordinates.
+
+Two seeded noises: ``pixel_noise`` (grey levels, on every pixel) and
+``point_noise_px``: each disc of each frame drawn shifted by a Gaussian image
+offset of that s.d. (px), the paper's "Gaussian noise of 2 pixels added to the
+image" (Cases 6 and 7) as a detector would then measure it.
 """
 
 from __future__ import annotations
@@ -36,10 +41,15 @@ class RenderSettings:
     ground_grey_min: int = 40
     ground_grey_max: int = 110
     pixel_noise: float = 0.0
+    point_noise_px: float = 0.0
 
     def __post_init__(self) -> None:
-        if not self.landmark_radius_m > 0 or self.supersample < 1 or self.pixel_noise < 0:
-            raise ValueError("landmark_radius_m > 0, supersample >= 1, pixel_noise >= 0")
+        if not self.landmark_radius_m > 0 or self.supersample < 1 or self.pixel_noise < 0 or self.point_noise_px < 0:
+            raise ValueError("landmark_radius_m > 0, supersample >= 1, pixel_noise >= 0, point_noise_px >= 0")
+
+    @property
+    def noisy(self) -> bool:
+        return self.pixel_noise > 0 or self.point_noise_px > 0
         if not 0 <= self.ground_grey_min < self.ground_grey_max < self.landmark_grey <= 255:
             raise ValueError("need 0 <= ground_grey_min < ground_grey_max < landmark_grey <= 255")
 
@@ -86,21 +96,22 @@ class Renderer:
         mid = (s.ground_grey_min + s.ground_grey_max) // 2
         img = cv2.warpPerspective(self.texture, H, (cam.width_px, cam.height_px), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=mid).astype(np.float32)
+        if s.noisy and rng is None:
+            raise ValueError("pixel or point noise needs a seeded rng")
         for centre in self.landmarks:
-            self._draw_disc(img, R, t, centre)
+            shift = rng.normal(0.0, s.point_noise_px, 2) if s.point_noise_px > 0 else np.zeros(2)
+            self._draw_disc(img, R, t, centre, shift)
         if s.pixel_noise > 0:
-            if rng is None:
-                raise ValueError("pixel noise needs a seeded rng")
             img += rng.normal(0.0, s.pixel_noise, img.shape).astype(np.float32)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
-    def _draw_disc(self, img: np.ndarray, R: np.ndarray, t: np.ndarray, centre: np.ndarray) -> None:
+    def _draw_disc(self, img: np.ndarray, R: np.ndarray, t: np.ndarray, centre: np.ndarray, shift_px: np.ndarray) -> None:
         cam, s = self.camera, self.settings
         outline = (centre + self._circle) @ R.T + t
         if np.any(outline[:, 2] <= 0.02):
             return
-        u = cam.fx_px * outline[:, 0] / outline[:, 2] + cam.cx_px
-        v = cam.fy_px * outline[:, 1] / outline[:, 2] + cam.cy_px
+        u = cam.fx_px * outline[:, 0] / outline[:, 2] + cam.cx_px + shift_px[0]
+        v = cam.fy_px * outline[:, 1] / outline[:, 2] + cam.cy_px + shift_px[1]
         x0, y0 = int(np.floor(u.min())) - 1, int(np.floor(v.min())) - 1
         x1, y1 = int(np.ceil(u.max())) + 2, int(np.ceil(v.max())) + 2
         x0c, y0c, x1c, y1c = max(x0, 0), max(y0, 0), min(x1, cam.width_px), min(y1, cam.height_px)

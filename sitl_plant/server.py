@@ -62,6 +62,7 @@ class CameraPublisher:
         self.image = session.declare_publisher(f"{ns}/camera/image", encoding=zenoh.Encoding(mime))
         self.info = session.declare_publisher(f"{ns}/camera/info", encoding=zenoh.Encoding("application/json"))
         self.truth = session.declare_publisher(f"{ns}/truth/pose", encoding=zenoh.Encoding("application/json"))
+        self.events = session.declare_publisher(f"{ns}/plant/events", encoding=zenoh.Encoding("application/json"))
         cam = config.camera
         self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
 
@@ -75,7 +76,13 @@ class CameraPublisher:
             "time_us": plant.time_us, "position_enu_m": s.position_m.tolist(), "velocity_enu_m_s": s.velocity_m_s.tolist(),
             "quat_enu_flu": s.quat.tolist(), "omega_flu_rad_s": s.omega_rad_s.tolist(), "armed": plant.fc.armed,
             "mode": plant.fc.mode.value, "on_ground": bool(plant.on_ground), "touchdown_speeds_m_s": plant.touchdown_speeds_m_s,
+            "thrust_n": plant.last_thrust_n, "torque_nm": list(map(float, plant.last_torque_nm)),
+            "saturated_steps": plant.saturated_steps, "frames_published": plant.frame_seq,
+            "setpoints_received": plant.fc.setpoints_received, "failsafe_count": plant.fc.failsafe_count,
         }).encode())
+
+    def publish_event(self, time_us: int, text: str) -> None:
+        self.events.put(json.dumps({"time_us": time_us, "text": text}).encode())
 
 
 class StopFlag:
@@ -169,6 +176,7 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
             return 3
         stack.callback(server.close)
         camera = CameraPublisher(session, config)
+        server.event_listeners.append(camera.publish_event)
         if config.clock.mode == "lockstep":
             pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop)
         else:
@@ -229,6 +237,8 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
         z = dc.replace(z, connect=tuple(args.zenoh_connect))
     if args.zenoh_mode:
         z = dc.replace(z, mode=args.zenoh_mode)
+    if z.mode == "client" and args.zenoh_listen is None:
+        z = dc.replace(z, listen=())  # a client only connects
     if args.namespace:
         z = dc.replace(z, namespace=args.namespace)
     config = dc.replace(config, zenoh=z)

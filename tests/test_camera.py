@@ -52,3 +52,14 @@ def test_noise_needs_a_seeded_rng_and_is_reproducible():
     a = CAM.observe(*args, noise_px=2.0, rng=np.random.default_rng(3))
     b = CAM.observe(*args, noise_px=2.0, rng=np.random.default_rng(3))
     np.testing.assert_array_equal(a, b)
+
+
+def test_figure_tracks_points_across_frames_whatever_their_order():
+    from sitl_plant.figure import track_points
+
+    base = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    frames = np.array([base + 0.01 * k for k in range(5)])
+    shuffled = frames.copy()
+    shuffled[2] = shuffled[2][[3, 1, 0, 2]]
+    shuffled[4] = shuffled[4][[2, 0, 3, 1]]
+    np.testing.assert_allclose(track_points(shuffled), frames)

@@ -1,0 +1,258 @@
+"""A closed-loop SITL run as separate processes: sitl-plant + ibvs-companion, watched over Zenoh.
+
+:func:`run_sitl` starts both on free loopback ports with a namespace of their
+own (so runs in parallel never meet), lockstep by default, and observes
+``<ns>/truth/pose`` (50 Hz ground truth), ``<ns>/companion/features`` and
+``<ns>/plant/events``. Case time 0 is the release: the plant holds the vehicle
+at the case's start until the companion has it armed in OFFBOARD. The run
+stops at the case's duration after that; every process it started is ended on
+success, failure and Ctrl-C, and a child that dies is reported with its exit
+code and the last lines of its log.
+
+Zenoh topology: peer to peer (the plant listens, the companion and the
+observer connect) or, with ``zenoh_router``, a star around a router session
+the orchestrator opens, the two processes in client mode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field, fields
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from companion.zenoh_session import open_session
+from sitl_plant.case import Case, load_case
+from sitl_plant.closed_loop import Trajectory
+from sitl_plant.figure import write_figure
+from sitl_plant.metrics import summarize
+
+__all__ = ["SitlOptions", "ChildFailed", "run_sitl", "write_run_folder", "CONFIGS"]
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+_START_TIMEOUT_S = 90.0
+_TAIL_LINES = 20
+
+
+@dataclass(frozen=True)
+class SitlOptions:
+    """How to run: output mode, duration override (s), real-time clock, Zenoh router, configs."""
+
+    output_mode: str = "rates"
+    duration_s: float | None = None
+    realtime: bool = False
+    zenoh_router: bool = False
+    plant_config: Path = CONFIGS / "sitl" / "plant.toml"
+    companion_config: Path = CONFIGS / "sitl" / "companion.toml"
+
+
+class ChildFailed(RuntimeError):
+    """A child process exited before the run was over."""
+
+    def __init__(self, name: str, code: int | None, tail: str):
+        super().__init__(f"{name} exited with code {code} before the run ended; last log lines:\n{tail}")
+        self.name, self.code, self.tail = name, code, tail
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _Child:
+    def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str]):
+        self.name = name
+        self.log_path = log_path
+        self._log = open(log_path, "wb")
+        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ, **env},
+                                      start_new_session=True)
+
+    def tail(self) -> str:
+        lines = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join(lines[-_TAIL_LINES:])
+
+    def check(self) -> None:
+        code = self.popen.poll()
+        if code is not None:
+            raise ChildFailed(self.name, code, self.tail())
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(timeout_s)
+        self._log.close()
+
+
+@dataclass
+class _Observer:
+    truth: list = field(default_factory=list)
+    features: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def subscriber(self, into: list) -> Callable:
+        def on_sample(sample):
+            data = json.loads(sample.payload.to_bytes())
+            with self.lock:
+                into.append(data)
+        return on_sample
+
+    def latest_time_s(self) -> float:
+        with self.lock:
+            return self.truth[-1]["time_us"] * 1e-6 if self.truth else -1.0
+
+    def release_time_s(self) -> float | None:
+        with self.lock:
+            for row in self.truth:
+                if row["armed"] and row["mode"] == "OFFBOARD":
+                    return row["time_us"] * 1e-6
+        return None
+
+
+def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
+    """The case's target, camera and controller, as IBVS_* overrides of the companion config."""
+    desired = case.desired_features()
+    cam, ctl = case.camera, case.controller
+
+    def toml(value) -> str:
+        return json.dumps(list(value)) if isinstance(value, (tuple, list, np.ndarray)) else repr(value)
+
+    env = {
+        "IBVS_TARGET_S_STAR": toml(desired.s_star.tolist()), "IBVS_TARGET_Z_STAR_M": toml(desired.z_star_m),
+        "IBVS_TARGET_A_STAR": toml(desired.a_star),
+        "IBVS_CAMERA_FX_PX": toml(cam.fx_px), "IBVS_CAMERA_FY_PX": toml(cam.fy_px), "IBVS_CAMERA_CX_PX": toml(cam.cx_px),
+        "IBVS_CAMERA_CY_PX": toml(cam.cy_px), "IBVS_CAMERA_WIDTH_PX": str(cam.width_px), "IBVS_CAMERA_HEIGHT_PX": str(cam.height_px),
+        "IBVS_CAMERA_OFFSET_FLU_M": toml(cam.offset_flu_m), "IBVS_DETECTION_POINT_COUNT": str(len(case.landmarks.points_m)),
+        "IBVS_CONTROLLER_MASS_KG": toml(ctl.mass_kg), "IBVS_CONTROLLER_K_V": toml(ctl.k_v),
+        "IBVS_CONTROLLER_K_SPRING": toml(ctl.k_spring), "IBVS_CONTROLLER_GAMMA": toml(ctl.gamma),
+        "IBVS_CONTROLLER_GRAVITY_M_S2": toml(ctl.gravity_m_s2),
+    }
+    if options.realtime:
+        env["IBVS_CLOCK_LOCKSTEP"] = "false"
+    return env
+
+
+def _trajectory(case: Case, obs: _Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
+    with obs.lock:
+        truth = [r for r in obs.truth if t0 <= r["time_us"] * 1e-6 <= t_end + 1e-9]
+        features = [f for f in obs.features if f["stamp_ns"] * 1e-9 >= t0 - 0.05]
+        events = list(obs.events)
+        first = next(r for r in obs.truth if r["time_us"] * 1e-6 >= t0)
+    desired = case.desired_features()
+    t = np.array([r["time_us"] for r in truth]) * 1e-6
+    used = [f for f in features if "s" in f]
+    used_t = np.array([f["stamp_ns"] for f in used]) * 1e-9
+    held = np.array([used[max(int(np.searchsorted(used_t, x, side="right")) - 1, 0)]["s"] for x in t]) if used else np.tile(desired.s_star, (len(t), 1))
+    after = [f for f in used if f["stamp_ns"] * 1e-9 >= t0]
+    last = truth[-1]
+    position = np.array([r["position_enu_m"] for r in truth])
+    run = Trajectory(
+        time_s=t - t0, position_m=position, quat=np.array([r["quat_enu_flu"] for r in truth]), features=held,
+        thrust_n=np.array([r["thrust_n"] for r in truth]), torque_nm=np.array([r["torque_nm"] for r in truth]),
+        saturated=np.zeros(len(truth), dtype=bool), image_time_s=np.array([f["stamp_ns"] * 1e-9 - t0 for f in after]),
+        image_points=np.array([f["points"] for f in after]), s_star=desired.s_star,
+        goal_position_m=np.array(case.goal.position_m), goal_yaw_rad=case.goal.yaw_rad,
+        control_steps=last["setpoints_received"] - first["setpoints_received"],
+        frames_taken=last["frames_published"] - first["frames_published"],
+        frames_dropped=(last["frames_published"] - first["frames_published"]) - len(after),
+        diverged=not (last["armed"] and np.all(np.isfinite(position)) and np.abs(position).max() < 1e3),
+    )
+    failsafes = [f"{e['time_us'] * 1e-6 - t0:.3f} s: {e['text']}" for e in events
+                 if e["time_us"] * 1e-6 >= t0 and any(w in e["text"] for w in ("failsafe", "disarm", "touchdown", "fault"))]
+    return run, {"failsafe_events": failsafes, "saturated_steps": last["saturated_steps"] - first["saturated_steps"]}
+
+
+def write_run_folder(case: Case, run: Trajectory, summary: dict, folder: Path) -> Path:
+    """telemetry.npz, summary.json and figure.png of a run into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(folder / "telemetry.npz", **{f.name: getattr(run, f.name) for f in fields(run)})
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    desired = case.camera.normalized(case.landmarks.array, np.array(case.goal.position_m), case.goal.quat)
+    write_figure(run, case.camera, desired, f"{case.info.name} ({summary['output_mode']}): {case.info.description}",
+                 folder / "figure.png")
+    return folder
+
+
+def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
+             progress: Callable[[float, float, float], None] | None = None) -> tuple[dict, Path]:
+    """Fly ``case_path`` with two processes; returns (summary, run folder). Raises ChildFailed."""
+    case = load_case(case_path)
+    duration = options.duration_s if options.duration_s is not None else case.info.duration_s
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
+    folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"
+    folder.mkdir(parents=True, exist_ok=True)
+    namespace = f"sitl-{uuid.uuid4().hex[:10]}"
+    mav_port, zenoh_port, companion_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_STREAM)
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    companion_endpoint = f"tcp/127.0.0.1:{companion_port}"
+    py = sys.executable
+    plant_args = [py, "-m", "sitl_plant.server", "--config", str(options.plant_config), "--case", str(case_path),
+                  "--mavlink", f"udpin:127.0.0.1:{mav_port}", "--namespace", namespace,
+                  "--clock", "realtime" if options.realtime else "lockstep"]
+    companion_args = [py, "-m", "companion.daemon", "--config", str(options.companion_config),
+                      "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--namespace", namespace, "--output-mode", options.output_mode]
+    if options.zenoh_router:
+        plant_args += ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
+        companion_args += ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
+        observer_conf = {"mode": "router", "listen": [endpoint]}
+    else:
+        # peers do not route for each other: the observer connects to both processes
+        plant_args += ["--zenoh-listen", endpoint]
+        companion_args += ["--zenoh-connect", endpoint, "--zenoh-listen", companion_endpoint]
+        observer_conf = {"mode": "peer", "connect": [endpoint, companion_endpoint]}
+    env = _companion_env(case, options)
+    (folder / "companion.env").write_text("".join(f"{k}={v}\n" for k, v in env.items()))
+    obs = _Observer()
+    children: list[_Child] = []
+    started = time.perf_counter()
+    try:
+        with open_session(**observer_conf) as session:
+            session.declare_subscriber(f"{namespace}/truth/pose", obs.subscriber(obs.truth))
+            session.declare_subscriber(f"{namespace}/companion/features", obs.subscriber(obs.features))
+            session.declare_subscriber(f"{namespace}/plant/events", obs.subscriber(obs.events))
+            children.append(_Child("sitl-plant", plant_args, folder / "plant.log", {}))
+            children.append(_Child("ibvs-companion", companion_args, folder / "companion.log", env))
+            t0 = None
+            while True:
+                for child in children:
+                    child.check()
+                if t0 is None:
+                    t0 = obs.release_time_s()
+                    if t0 is None and time.perf_counter() - started > _START_TIMEOUT_S:
+                        raise ChildFailed("ibvs-companion", None, "no release (armed in OFFBOARD) within "
+                                          f"{_START_TIMEOUT_S:g} s\n" + children[1].tail())
+                    released_at = time.perf_counter()
+                elif obs.latest_time_s() >= t0 + duration:
+                    break
+                elif progress is not None:
+                    sim = max(obs.latest_time_s() - t0, 0.0)
+                    progress(sim, duration, sim / max(time.perf_counter() - released_at, 1e-9))
+                time.sleep(0.05)
+            wall = time.perf_counter() - released_at
+            for child in reversed(children):
+                child.stop()
+    finally:
+        for child in reversed(children):
+            child.stop()
+    run, extra = _trajectory(case, obs, t0, t0 + duration)
+    summary = summarize(run, case.info.name, wall, options.output_mode)
+    summary["failsafe_events"] = extra["failsafe_events"]
+    write_run_folder(case, run, summary, folder)
+    return summary, folder
