@@ -119,11 +119,10 @@ class _Observer:
             return self.truth[-1]["time_us"] * 1e-6 if self.truth else -1.0
 
     def release_time_s(self) -> float | None:
+        """When the plant let go of the vehicle (sim s), as the plant reports it."""
         with self.lock:
-            for row in self.truth:
-                if row["armed"] and row["mode"] == "OFFBOARD":
-                    return row["time_us"] * 1e-6
-        return None
+            released = self.truth[-1].get("release_time_us") if self.truth else None
+        return None if released is None else released * 1e-6
 
 
 def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
@@ -151,10 +150,10 @@ def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
 
 def _trajectory(case: Case, obs: _Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
     with obs.lock:
-        truth = [r for r in obs.truth if t0 <= r["time_us"] * 1e-6 <= t_end + 1e-9]
+        truth = [r for r in obs.truth if t0 - 1e-9 <= r["time_us"] * 1e-6 <= t_end + 1e-9]
         features = [f for f in obs.features if f["stamp_ns"] * 1e-9 >= t0 - 0.05]
         events = list(obs.events)
-        first = next(r for r in obs.truth if r["time_us"] * 1e-6 >= t0)
+        first = next(r for r in obs.truth if r["time_us"] * 1e-6 >= t0 - 1e-9)
     desired = case.desired_features()
     t = np.array([r["time_us"] for r in truth]) * 1e-6
     used = [f for f in features if "s" in f]
@@ -228,6 +227,12 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
             session.declare_subscriber(f"{namespace}/companion/features", obs.subscriber(obs.features))
             session.declare_subscriber(f"{namespace}/plant/events", obs.subscriber(obs.events))
             children.append(_Child("sitl-plant", plant_args, folder / "plant.log", {}))
+            # the observer must see the plant before anything moves: only then start the companion
+            while obs.latest_time_s() < 0:
+                children[0].check()
+                if time.perf_counter() - started > _START_TIMEOUT_S:
+                    raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n" + children[0].tail())
+                time.sleep(0.02)
             children.append(_Child("ibvs-companion", companion_args, folder / "companion.log", env))
             t0 = None
             while True:

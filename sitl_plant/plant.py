@@ -59,6 +59,7 @@ class Plant:
         self.saturated_steps = 0
         self.frame_seq = 0
         self.camera_stalled_until_s = -1.0
+        self.release_time_us: int | None = None
         self.last_thrust_n = 0.0
         self.last_torque_nm = np.zeros(3)
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
@@ -105,6 +106,7 @@ class Plant:
         thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, dt)
         if self.held and self.fc.armed and self.fc.mode == Mode.OFFBOARD:
             self.held = False
+            self.release_time_us = self.time_us
             self.fc.events.append(f"released from hold at t={self.time_s:.3f} s")
         if self.held:
             self.k += 1

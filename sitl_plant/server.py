@@ -79,6 +79,7 @@ class CameraPublisher:
             "thrust_n": plant.last_thrust_n, "torque_nm": list(map(float, plant.last_torque_nm)),
             "saturated_steps": plant.saturated_steps, "frames_published": plant.frame_seq,
             "setpoints_received": plant.fc.setpoints_received, "failsafe_count": plant.fc.failsafe_count,
+            "release_time_us": plant.release_time_us,
         }).encode())
 
     def publish_event(self, time_us: int, text: str) -> None:

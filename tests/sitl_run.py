@@ -81,9 +81,11 @@ class SitlRun:
         return gcs_link(self.observer_port, system=254)
 
     def release_time(self) -> float:
-        t, _, _, active, _ = self.truth.arrays()
-        assert active.any(), "never armed in OFFBOARD"
-        return float(t[np.argmax(active)])
+        """When the plant released the vehicle (sim s), as it reports it."""
+        *_, rows = self.truth.arrays()
+        released = rows[-1].get("release_time_us") if rows else None
+        assert released is not None, "never armed in OFFBOARD"
+        return released * 1e-6
 
 
 def plant_command(mavlink_port, observer_port, zenoh_port, case=CASE1, *extra):
@@ -108,6 +110,10 @@ def sitl(case=CASE1, plant_extra=(), companion_extra=(), start_companion=True):
         stack.callback(plant.stop)
         session = stack.enter_context(open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]))
         session.declare_subscriber("ibvs/truth/pose", truth.on_sample)
+        deadline = time.monotonic() + 60.0
+        while truth.latest_time_s() < 0:  # the observer sees the plant before anything moves
+            assert plant.popen.poll() is None and time.monotonic() < deadline, plant.output()
+            time.sleep(0.02)
         companion = None
         if start_companion:
             companion = Process(companion_command(mavlink_port, zenoh_port, *companion_extra))
@@ -119,7 +125,7 @@ def errors_after_release(run: SitlRun, goal=(0.0, 0.0, 0.5), goal_yaw=0.0):
     """(t since release, position error m, yaw error rad, positions) of the truth record."""
     t, p, q, active, _ = run.truth.arrays()
     t0 = run.release_time()
-    keep = t >= t0
+    keep = t >= t0 - 1e-9
     err = np.linalg.norm(p[keep] - np.array(goal), axis=1)
     yaw_err = (yaw(q[keep]) - goal_yaw + math.pi) % (2 * math.pi) - math.pi
     return t[keep] - t0, err, yaw_err, p[keep]

@@ -1,8 +1,14 @@
-"""The ``ibvs-sitl`` command, run as a real process."""
+"""``ibvs-sitl`` as a real process: summary, run folder, and the orchestration of its children."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
+
+import pytest
 
 from tests.conftest import CASES
 
@@ -12,29 +18,106 @@ SUMMARY_KEYS = {
     "max_tilt_rad", "residual_p2p_m", "frames_published", "frames_used", "setpoints_received",
     "failsafe_events",
 }
+CMD = [sys.executable, "-m", "sitl_plant.ibvs_sitl"]
 
 
-def _ibvs_sitl(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "sitl_plant.ibvs_sitl", *args], cwd=cwd, capture_output=True, text=True, timeout=120
-    )
+def _processes_with(text: str) -> list[int]:
+    """PIDs whose command line contains ``text``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if text in (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"):
+                    pids.append(int(entry.name))
+            except OSError:
+                pass
+    return pids
 
 
-def test_run_json_prints_one_summary_object_and_writes_the_run_folder(tmp_path):
-    proc = _ibvs_sitl("run", str(CASES / "case1.toml"), "--json", "--duration", "2", "--out", str(tmp_path), cwd=tmp_path)
+def _namespace(folder: Path) -> str:
+    line = (folder / "plant.log").read_text().splitlines()[0]
+    return line.split("zenoh=")[1].split()[0]
+
+
+def _run(tmp_path, *args, timeout=180):
+    return subprocess.run([*CMD, "run", *args, "--out", str(tmp_path)], capture_output=True, text=True, timeout=timeout)
+
+
+def test_sitl_run_json_summary_folder_and_no_children_left(tmp_path):
+    proc = _run(tmp_path, "--json", "--duration", "3")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert set(summary) == SUMMARY_KEYS
-    assert summary["case"] == "case1" and summary["sim_time_s"] >= 1.99
+    assert summary["case"] == "case1" and summary["output_mode"] == "rates" and summary["sim_time_s"] >= 2.9
+    assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 2900
     assert len(summary["final_feature_error"]) == 4
-    (folder,) = tmp_path.glob("case1-*")
-    assert {p.name for p in folder.iterdir()} == {"telemetry.npz", "summary.json", "figure.png"}
+    (folder,) = tmp_path.glob("case1-rates-*")
+    assert {"telemetry.npz", "summary.json", "figure.png", "plant.log", "companion.log", "companion.env"} <= {p.name for p in folder.iterdir()}
     assert json.loads((folder / "summary.json").read_text()) == summary
+    assert _processes_with(_namespace(folder)) == []
+
+
+def test_in_process_run_and_table_output(tmp_path):
+    proc = _run(tmp_path, "--in-process", "--duration", "2", "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    assert "converged" in proc.stdout and "output_mode             in-process" in proc.stdout
+
+
+def test_two_runs_in_parallel_do_not_collide(tmp_path):
+    procs = [subprocess.Popen([*CMD, "run", "--json", "--duration", "2", "--out", str(tmp_path / str(i))],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    results = [p.communicate(timeout=240) for p in procs]
+    for p, (out, err) in zip(procs, results):
+        assert p.returncode == 0, err
+        summary = json.loads(out)
+        assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 1900
+    namespaces = {_namespace(next((tmp_path / str(i)).glob("case1-*"))) for i in range(2)}
+    assert len(namespaces) == 2
+
+
+def test_zenoh_router_topology(tmp_path):
+    proc = _run(tmp_path, "--json", "--duration", "2", "--zenoh-router")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["frames_used"] > 0
+
+
+def _start_and_wait_for_children(tmp_path):
+    proc = subprocess.Popen([*CMD, "run", "--duration", "60", "--no-progress", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        folders = list(tmp_path.glob("case1-*"))
+        if folders and (folders[0] / "companion.log").exists() and "event=state" in (folders[0] / "companion.log").read_text():
+            return proc, folders[0]
+        time.sleep(0.2)
+    proc.kill()
+    raise AssertionError("the run did not start")
+
+
+def test_crashed_child_is_reported_with_exit_code_and_log_tail_and_the_other_is_ended(tmp_path):
+    proc, folder = _start_and_wait_for_children(tmp_path)
+    ns = _namespace(folder)
+    (companion,) = [pid for pid in _processes_with(ns) if "companion.daemon" in Path(f"/proc/{pid}/cmdline").read_text()]
+    os.kill(companion, signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "ibvs-companion exited with code -9" in err and "event=state" in err
+    assert _processes_with(ns) == []
+
+
+def test_ctrl_c_ends_every_child(tmp_path):
+    proc, folder = _start_and_wait_for_children(tmp_path)
+    ns = _namespace(folder)
+    assert len(_processes_with(ns)) == 2
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert _processes_with(ns) == []
 
 
 def test_bad_case_file_exits_2_with_the_reason(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(f'[case]\nbase = "{CASES / "case1.toml"}"\n[vehicle]\nmass = 3\n')
-    proc = _ibvs_sitl("run", str(bad), cwd=tmp_path)
+    proc = _run(tmp_path, str(bad))
     assert proc.returncode == 2
     assert "unknown key" in proc.stderr
