@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Literal
 
 from companion.controller import VirtualSpringGains
+from companion.level import LevelSettings
 from companion.tomlconfig import ConfigError, build, load_toml
 
 __all__ = [
     "MavlinkConfig", "ZenohConfig", "CameraConfig", "DetectionConfig", "TargetConfig", "OutputConfig",
     "GravityConfig", "StartupConfig", "FailsafeConfig", "ClockConfig", "CompanionConfig", "load_companion_config",
+    "LevelSettings",
 ]
 
 
@@ -177,6 +179,7 @@ class CompanionConfig:
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     controller: VirtualSpringGains = field(default_factory=lambda: VirtualSpringGains(mass_kg=0.9))
+    level: LevelSettings = field(default_factory=LevelSettings)
     output: OutputConfig = field(default_factory=OutputConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     startup: StartupConfig = field(default_factory=StartupConfig)

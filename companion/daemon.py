@@ -40,9 +40,10 @@ from companion.controller import virtual_spring_control
 from companion.detection import BlobDetector
 from companion.gravity import ComplementaryGravity, gravity_from_attitude
 from companion.image_wire import CameraInfo, FrameError, decode_frame
+from companion.level import FeatureRateFilter, damped_features, level_features, level_jacobian
 from companion.mavlink_frames import frd_to_flu, quat_ned_frd_to_enu_flu
 from companion.mavlink_io import load_signing_key, mavutil, open_link
-from companion.moments import Moments, features_from_moments
+from companion.moments import DegeneratePointSet, Moments, features_from_moments
 from companion.setpoints import RateCommand, SetpointMapper
 from companion.supervisor import Supervisor
 from companion.tomlconfig import ConfigError
@@ -126,6 +127,8 @@ class Companion:
         self.counts = Counter()
         self._logged = set()
         self.features_pub = None
+        self.rate_filter = FeatureRateFilter(config.level.rate_alpha, config.level.rate_beta)
+        self._level_view: tuple[np.ndarray, np.ndarray] | None = None  # damped virtual features, their Jacobian
 
     def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor:
         c = self.config
@@ -212,25 +215,32 @@ class Companion:
             if not self.store.wait_processed(self.announced_stamp_us * 1000, self.config.clock.frame_wait_s):
                 self._once("frame_wait_timeout", f"frame of t={self.announced_stamp_us} us not processed in time")
         fc_time = t_us * 1e-6
+        gyro = frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro]))
+        accel = frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc]))
+        y = self._gravity(gyro, accel, dt)
+        rejected = self.store.last_rejected
         if self.store.version != self._feature_version_seen:
             self._feature_version_seen = self.store.version
             self._feature_fc_time = fc_time
+            if self.config.level.enabled:
+                rejected = not self._update_level_view(y, fc_time) or rejected
         age = None if self._feature_fc_time is None else fc_time - self._feature_fc_time
-        decision = self.supervisor.tick(fc_time, age, self.store.last_rejected)
+        decision = self.supervisor.tick(fc_time, age, rejected)
         for what in decision.requests:
             self._request(link, what)
         self._report_transitions(link)
         if decision.output == "none":
             return
-        gyro = frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro]))
-        accel = frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc]))
-        y = self._gravity(gyro, accel, dt)
         features = self.store.latest
         if y is None or features is None:
             self._once("no_attitude", "no attitude yet: no output")
             return
-        s = features.s if decision.output == "control" else self.s_star
-        out = virtual_spring_control(s, features.jacobian, self.s_star, y, gyro, self.config.controller)
+        s, P = features.s, features.jacobian
+        if self.config.level.enabled and self._level_view is not None:
+            s, P = self._level_view[0], level_jacobian(self._level_view[1], y)
+        if decision.output == "hold":
+            s = self.s_star
+        out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
         if not (math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_nm)) and np.all(np.isfinite(gyro))):
             self._once("nan_output", "non-finite controller input or output: nothing sent")
             return
@@ -244,6 +254,20 @@ class Companion:
             link.mav.set_actuator_control_target_send(t_us, 0, c.target_system, c.target_component, controls)
         self.counts["setpoints_sent"] += 1
         self.counts[f"output_{decision.output}"] += 1
+
+    def _update_level_view(self, y: np.ndarray | None, fc_time: float) -> bool:
+        """Level mode: the newest frame's points in the gravity-aligned camera, rate-damped."""
+        features = self.store.latest
+        if y is None or features is None:
+            return False
+        c = self.config
+        try:
+            s, P = level_features(features.points, y, c.target.z_star_m, c.target.a_star, np.array(c.camera.offset_flu_m))
+        except DegeneratePointSet as exc:
+            self._once("level_rejected", f"gravity-aligned points degenerate: {exc}")
+            return False
+        self._level_view = (damped_features(s, self.rate_filter.update(s, features.stamp_ns * 1e-9), c.level), P)
+        return True
 
     def _report_transitions(self, link) -> None:
         for old, new, why in self.supervisor.drain_transitions():
@@ -391,6 +415,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--encoding", choices=["raw", "jpeg", "ros2"], help="camera payload encoding")
     parser.add_argument("--output-mode", choices=["rates", "torque"])
     parser.add_argument("--gravity", choices=["attitude", "complementary"])
+    parser.add_argument("--controller", choices=["paper", "level"], help="control law (default: the config's)")
     parser.add_argument("--lockstep", action="store_true", default=None, help="wait for announced frames (SITL lockstep)")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--target", help="taught target file (from 'teach')")
@@ -413,6 +438,7 @@ def _overrides(args) -> dict[str, dict]:
         "gravity": {"source": args.gravity},
         "clock": {"lockstep": args.lockstep},
         "target": {"file": args.target},
+        "level": {"enabled": None if args.controller is None else args.controller == "level"},
     }
 
 

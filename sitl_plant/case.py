@@ -1,8 +1,8 @@
 """Simulation cases (``configs/cases/*.toml``): vehicle, camera, landmarks, controller, start and goal.
 
 A case file has the tables ``[case]``, ``[start]``, ``[goal]``, ``[vehicle]``,
-``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, ``[controller]`` and
-``[timing]``; every key is checked (unknown keys are errors) and every unit is
+``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, ``[controller]``,
+``[level]`` (the level mode, off by default) and ``[timing]``; every key is checked (unknown keys are errors) and every unit is
 in its name. Poses are world frame (x, y level, z up, m) with yaw in rad.
 
 A case may start from another one: ``[case] base = "case1.toml"`` (a path
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.controller import VirtualSpringGains
+from companion.level import LevelSettings
 from companion.moments import Moments, features_from_moments
 from companion.rotations import quat_from_euler
 from companion.tomlconfig import ConfigError, build, load_toml
@@ -26,7 +27,7 @@ from sitl_plant.rigid_body import RigidBodyParams
 
 __all__ = ["CaseInfo", "Pose", "Rotors", "Sensing", "Landmarks", "Timing", "Case", "load_case", "DesiredFeatures"]
 
-_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "controller", "timing")
+_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "controller", "level", "timing")
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,13 @@ class Case:
     landmarks: Landmarks
     controller: VirtualSpringGains
     timing: Timing
+    level: LevelSettings = field(default_factory=LevelSettings)
     source: str = field(default="", compare=False)
+
+    @property
+    def controller_mode(self) -> str:
+        """``paper`` (eq. 56 as published, corrected) or ``level`` (companion.level)."""
+        return "level" if self.level.enabled else "paper"
 
     def desired_features(self) -> DesiredFeatures:
         """``s*`` seen from the goal pose, with ``Z*`` its camera depth above the ground plane."""
@@ -151,6 +158,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         landmarks=build(Landmarks, data.get("landmarks"), "landmarks"),
         controller=build(VirtualSpringGains, data.get("controller"), "controller"),
         timing=build(Timing, data.get("timing"), "timing"),
+        level=build(LevelSettings, data.get("level"), "level"),
         source=source,
     )
 

@@ -7,7 +7,10 @@ The same cores the two processes use, stepped in one loop:
   rotor mixer, integrated by the rigid body;
 * images every ``sensing.image_period_s`` (33 ms), zero-order hold: the features
   and their Jacobian are recomputed only when a frame is taken. A frame whose
-  landmarks are not all in view is dropped (counted) and the last features held.
+  landmarks are not all in view is dropped (counted) and the last features held;
+* in the ``level`` mode (:mod:`companion.level`) the points are first turned
+  into the gravity-aligned virtual camera (attitude at exposure) and the
+  feature errors get the filtered feature-rate damping.
 
 Deterministic for a given case (seeded noise).
 """
@@ -22,6 +25,7 @@ import numpy as np
 
 from companion.controller import virtual_spring_control
 from companion.jacobian import body_jacobian
+from companion.level import FeatureRateFilter, damped_features, level_features, level_jacobian
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 from companion.rotations import gravity_direction
 from sitl_plant.case import Case
@@ -111,6 +115,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
     rec = {k: [] for k in ("t", "p", "q", "s", "thrust", "torque", "sat")}
     img_t, img_pts = [], []
     features = jacobian = None
+    level = case.level.enabled
+    rates = FeatureRateFilter(case.level.rate_alpha, case.level.rate_beta)
     taken = dropped = done = 0
     diverged = False
     for k in range(steps):
@@ -121,9 +127,13 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
             if np.all(case.camera.in_view(pixels)):
                 pts = case.camera.to_normalized(pixels)
                 try:
-                    m = Moments.from_points(pts)
-                    features = features_from_moments(m, desired.z_star_m, desired.a_star)
-                    jacobian = body_jacobian(interaction_from_moments(m, desired.z_star_m, desired.a_star), offset)
+                    if level:
+                        measured, jacobian = level_features(pts, gravity_direction(state.quat), desired.z_star_m, desired.a_star, offset)
+                        features = damped_features(measured, rates.update(measured, t), case.level)
+                    else:
+                        m = Moments.from_points(pts)
+                        features = features_from_moments(m, desired.z_star_m, desired.a_star)
+                        jacobian = body_jacobian(interaction_from_moments(m, desired.z_star_m, desired.a_star), offset)
                     img_t.append(t)
                     img_pts.append(pts)
                 except DegeneratePointSet:
@@ -133,9 +143,9 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None) -> Tra
         if features is None:
             raise RuntimeError(f"{case.info.name}: landmarks not all in view at the start pose")
 
-        out = virtual_spring_control(
-            features, jacobian, desired.s_star, gravity_direction(state.quat), state.omega_rad_s, case.controller
-        )
+        y = gravity_direction(state.quat)
+        P = level_jacobian(jacobian, y) if level else jacobian
+        out = virtual_spring_control(features, P, desired.s_star, y, state.omega_rad_s, case.controller)
         thrust, torque, saturated = mixer.realise(out.thrust_n, out.torque_nm)
         if k % case.timing.record_every == 0:
             rec["t"].append(t)

@@ -71,7 +71,7 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
     run = simulate(case, progress)
     bar.update(case.info.duration_s - bar.n)
     bar.close()
-    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process")
+    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process", case.controller_mode)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return summary, write_run_folder(case, run, summary, out_root / f"{case.info.name}-in-process-{stamp}")
 

@@ -34,13 +34,14 @@ def residual_p2p(run: Trajectory, window_s: float = 10.0) -> float:
     return float(np.ptp(run.position_m[last] - run.goal_position_m, axis=0).max())
 
 
-def summarize(run: Trajectory, case_name: str, wall_time_s: float, output_mode: str = "in-process") -> dict:
+def summarize(run: Trajectory, case_name: str, wall_time_s: float, output_mode: str = "in-process",
+              controller: str = "paper") -> dict:
     """The run's summary: the keys of ``ibvs-sitl run --json``."""
     sim_time = float(run.time_s[-1]) if run.time_s.size else 0.0
     t_conv = convergence_time(run)
     return {
         "case": case_name,
-        "controller": "paper",
+        "controller": controller,
         "output_mode": output_mode,
         "sim_time_s": round(sim_time, 3),
         "wall_time_s": round(wall_time_s, 3),

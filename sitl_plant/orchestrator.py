@@ -17,11 +17,7 @@ the orchestrator opens, the two processes in client mode.
 from __future__ import annotations
 
 import json
-import math
-import os
-import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -35,6 +31,7 @@ import numpy as np
 
 from companion.zenoh_session import open_session
 from sitl_plant.case import Case, load_case
+from sitl_plant.child_process import ChildFailed, ChildProcess
 from sitl_plant.closed_loop import Trajectory
 from sitl_plant.figure import write_figure
 from sitl_plant.metrics import summarize
@@ -43,7 +40,6 @@ __all__ = ["SitlOptions", "ChildFailed", "run_sitl", "write_run_folder", "CONFIG
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 _START_TIMEOUT_S = 90.0
-_TAIL_LINES = 20
 
 
 @dataclass(frozen=True)
@@ -58,46 +54,10 @@ class SitlOptions:
     companion_config: Path = CONFIGS / "sitl" / "companion.toml"
 
 
-class ChildFailed(RuntimeError):
-    """A child process exited before the run was over."""
-
-    def __init__(self, name: str, code: int | None, tail: str):
-        super().__init__(f"{name} exited with code {code} before the run ended; last log lines:\n{tail}")
-        self.name, self.code, self.tail = name, code, tail
-
-
 def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-class _Child:
-    def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str]):
-        self.name = name
-        self.log_path = log_path
-        self._log = open(log_path, "wb")
-        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env={**os.environ, **env},
-                                      start_new_session=True)
-
-    def tail(self) -> str:
-        lines = self.log_path.read_text(errors="replace").splitlines()
-        return "\n".join(lines[-_TAIL_LINES:])
-
-    def check(self) -> None:
-        code = self.popen.poll()
-        if code is not None:
-            raise ChildFailed(self.name, code, self.tail())
-
-    def stop(self, timeout_s: float = 5.0) -> None:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(timeout_s)
-        self._log.close()
 
 
 @dataclass
@@ -126,7 +86,7 @@ class _Observer:
 
 
 def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
-    """The case's target, camera and controller, as IBVS_* overrides of the companion config."""
+    """The case's target, camera, controller and level mode, as IBVS_* overrides of the companion config."""
     desired = case.desired_features()
     cam, ctl = case.camera, case.controller
 
@@ -142,6 +102,9 @@ def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
         "IBVS_CONTROLLER_MASS_KG": toml(ctl.mass_kg), "IBVS_CONTROLLER_K_V": toml(ctl.k_v),
         "IBVS_CONTROLLER_K_SPRING": toml(ctl.k_spring), "IBVS_CONTROLLER_GAMMA": toml(ctl.gamma),
         "IBVS_CONTROLLER_GRAVITY_M_S2": toml(ctl.gravity_m_s2),
+        "IBVS_LEVEL_ENABLED": "true" if case.level.enabled else "false",
+        "IBVS_LEVEL_TAU_LATERAL_S": toml(case.level.tau_lateral_s), "IBVS_LEVEL_TAU_VERTICAL_S": toml(case.level.tau_vertical_s),
+        "IBVS_LEVEL_RATE_ALPHA": toml(case.level.rate_alpha), "IBVS_LEVEL_RATE_BETA": toml(case.level.rate_beta),
     }
     if options.realtime:
         env["IBVS_CLOCK_LOCKSTEP"] = "false"
@@ -219,21 +182,21 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     env = _companion_env(case, options)
     (folder / "companion.env").write_text("".join(f"{k}={v}\n" for k, v in env.items()))
     obs = _Observer()
-    children: list[_Child] = []
+    children: list[ChildProcess] = []
     started = time.perf_counter()
     try:
         with open_session(**observer_conf) as session:
             session.declare_subscriber(f"{namespace}/truth/pose", obs.subscriber(obs.truth))
             session.declare_subscriber(f"{namespace}/companion/features", obs.subscriber(obs.features))
             session.declare_subscriber(f"{namespace}/plant/events", obs.subscriber(obs.events))
-            children.append(_Child("sitl-plant", plant_args, folder / "plant.log", {}))
+            children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:
                 children[0].check()
                 if time.perf_counter() - started > _START_TIMEOUT_S:
                     raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n" + children[0].tail())
                 time.sleep(0.02)
-            children.append(_Child("ibvs-companion", companion_args, folder / "companion.log", env))
+            children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log", env))
             t0 = None
             while True:
                 for child in children:
@@ -257,7 +220,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         for child in reversed(children):
             child.stop()
     run, extra = _trajectory(case, obs, t0, t0 + duration)
-    summary = summarize(run, case.info.name, wall, options.output_mode)
+    summary = summarize(run, case.info.name, wall, options.output_mode, case.controller_mode)
     summary["failsafe_events"] = extra["failsafe_events"]
     write_run_folder(case, run, summary, folder)
     return summary, folder

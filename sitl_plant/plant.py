@@ -45,7 +45,6 @@ class Plant:
         if config.sensing.noise_px > 0:  # a case's point noise, drawn into the frames
             render = dataclasses.replace(render, point_noise_px=config.sensing.noise_px)
         self.renderer = Renderer(config.camera, config.landmarks.array, render)
-        self._render_rng = np.random.default_rng(config.seed + 1)
         gear = config.ground.gear_height_m
         if config.start is None:
             self.state = RigidBodyState.at_rest((0.0, 0.0, gear))
@@ -89,13 +88,16 @@ class Plant:
         self.camera_stalled_until_s = self.time_s + seconds
         self.fc.events.append(f"fault: camera stalled for {seconds:g} s")
 
-    def render(self) -> Frame:
-        """The camera frame of the current step (and its sequence number)."""
-        rng = self._render_rng if self.renderer.settings.noisy else None
+    def render(self, repeat: int = 0) -> Frame:
+        """The camera frame of the current step. ``repeat`` > 0 re-renders the same step with fresh
+        noise (the lockstep start repeats step 0); noise is drawn from (seed, seq, repeat) alone, so
+        the frames after the start do not depend on how often it was repeated."""
+        seq = self.frame_seq if repeat == 0 else self.frame_seq - 1
+        rng = np.random.default_rng((self.config.seed, seq, repeat)) if self.renderer.settings.noisy else None
         img = self.renderer.render(self.state.position_m, self.state.quat, rng)
-        frame = Frame(img, stamp_ns=self.time_us * 1000, seq=self.frame_seq)
-        self.frame_seq += 1
-        return frame
+        if repeat == 0:
+            self.frame_seq += 1
+        return Frame(img, stamp_ns=self.time_us * 1000, seq=seq)
 
     def landed(self) -> bool:
         return self.on_ground or self.held

@@ -20,7 +20,6 @@ fall and a constant-torque spin-up are integrated exactly.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

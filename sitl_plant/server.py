@@ -32,7 +32,6 @@ import signal
 import sys
 import time
 from contextlib import ExitStack
-from pathlib import Path
 
 import zenoh
 
@@ -141,10 +140,11 @@ class LockstepPacer:
     def wait_step(self, k: int, republish) -> None:
         begin = time.perf_counter()
         if not self.started:
-            last = begin
+            last, repeat = begin, 0
             while not self.stop.requested and not self._answered(k):
                 if time.perf_counter() - last >= _FIRST_STEP_REPEAT_S:
-                    republish()
+                    repeat += 1
+                    republish(repeat)
                     last = time.perf_counter()
                 _wait(self.server, 0.01)
             self.started = True
@@ -188,8 +188,10 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
         while not stop.requested and (duration_s is None or plant.time_s < duration_s):
             frame = plant.render() if plant.frame_due() else None
 
-            def publish(frame=frame, k=plant.k):
+            def publish(repeat: int = 0, frame=frame, k=plant.k):
                 if frame is not None:
+                    if repeat:  # the same step again, its frame with fresh noise
+                        frame = plant.render(repeat)
                     camera.publish_frame(frame)
                     server.camera_trigger(plant.time_us, frame.seq)
                 server.send_step()

@@ -6,10 +6,7 @@ context exits, and its stderr is kept for the failure message.
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -17,6 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from companion.mavlink_io import open_link
+from sitl_plant.child_process import ChildProcess
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -32,27 +30,13 @@ def free_tcp_port() -> int:
     return free_port(socket.SOCK_STREAM)
 
 
-class Process:
-    """A started subprocess with its log file."""
+class Process(ChildProcess):
+    """A test's child process, logging to a temporary file."""
 
     def __init__(self, args: list[str], cwd: Path | None = None, env: dict | None = None):
-        self.log = tempfile.NamedTemporaryFile(prefix="proc-", suffix=".log", delete=False)
-        self.args = args
-        self.popen = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, cwd=cwd,
-                                      env={**os.environ, **(env or {})}, start_new_session=True)
-
-    def output(self) -> str:
-        return Path(self.log.name).read_text(errors="replace")
-
-    def stop(self, timeout_s: float = 5.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(timeout_s)
-        return self.popen.returncode
+        log = tempfile.NamedTemporaryFile(prefix="proc-", suffix=".log", delete=False)
+        log.close()
+        super().__init__(Path(args[2] if len(args) > 2 else args[0]).name, args, Path(log.name), env, cwd)
 
 
 @contextmanager

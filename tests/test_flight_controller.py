@@ -1,14 +1,12 @@
 """The emulated flight controller, in process: mode rules, failsafe, inner-loop models, landing."""
 
-import dataclasses
-import math
 
 import numpy as np
 import pytest
 
 from companion.rotations import quat_from_euler
 from sitl_plant.config import load_plant_config
-from sitl_plant.flight_controller import AttitudeSetpoint, FlightController, Mode, RateSetpoint, TorqueSetpoint
+from sitl_plant.flight_controller import FlightController, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant
 from tests.conftest import ROOT
 

@@ -1,7 +1,6 @@
 """sitl-plant against third-party peers: MAVProxy over MAVLink, a Zenoh subscriber process for frames."""
 
 import json
-import os
 import subprocess
 import sys
 import time

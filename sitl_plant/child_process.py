@@ -1,0 +1,52 @@
+"""A child process with its log file, ended for sure: SIGTERM, then SIGKILL of its group after a timeout."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+__all__ = ["ChildFailed", "ChildProcess"]
+
+
+class ChildFailed(RuntimeError):
+    """A child process exited before its work was over."""
+
+    def __init__(self, name: str, code: int | None, tail: str):
+        super().__init__(f"{name} exited with code {code} before the run ended; last log lines:\n{tail}")
+        self.name, self.code, self.tail = name, code, tail
+
+
+class ChildProcess:
+    """``args`` started in a session of its own, stdout and stderr into ``log_path``."""
+
+    def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None):
+        self.name, self.args, self.log_path = name, args, Path(log_path)
+        self._log = open(self.log_path, "wb")
+        self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd,
+                                      env={**os.environ, **(env or {})}, start_new_session=True)
+
+    def output(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+    def tail(self, lines: int = 20) -> str:
+        return "\n".join(self.output().splitlines()[-lines:])
+
+    def check(self) -> None:
+        """Raise :class:`ChildFailed` if the process has exited."""
+        code = self.popen.poll()
+        if code is not None:
+            raise ChildFailed(self.name, code, self.tail())
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        """End the process (and anything it started); returns its exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait(timeout_s)
+        self._log.close()
+        return self.popen.returncode

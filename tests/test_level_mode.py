@@ -1,0 +1,97 @@
+"""The level mode: gravity-aligned features, the rate filter, and the predictions of docs/level-mode.md."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.level import FeatureRateFilter, LevelSettings, gravity_aligned_points, level_features, leveling_rotation
+from companion.moments import point_features
+from companion.rotations import gravity_direction, quat_from_axis_angle, quat_from_euler, quat_multiply
+from sitl_plant.case import Pose, load_case
+from sitl_plant.closed_loop import simulate
+from tests.conftest import CASES
+
+
+def test_leveling_rotation_takes_gravity_down_and_keeps_heading():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q = quat_from_euler(*rng.uniform(-0.6, 0.6, 2), rng.uniform(-3, 3))
+        y = gravity_direction(q)
+        R = leveling_rotation(y)
+        np.testing.assert_allclose(R @ y, [0, 0, -1], atol=1e-12)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(leveling_rotation(np.array([0, 0, -1.0])), np.eye(3))
+
+
+def test_virtual_features_do_not_change_when_the_body_tilts(case1):
+    pos = np.array([0.2, -0.1, 2.0])
+    desired = case1.desired_features()
+    level_view = None
+    heading = quat_from_euler(0.0, 0.0, 0.4)
+    # tilts about horizontal world axes keep the heading (the twist about the vertical)
+    for axis_angle, tilt in [(0.0, 0.0), (0.3, 0.2), (2.0, 0.35), (-1.2, 0.15)]:
+        q = quat_multiply(quat_from_axis_angle(np.array([math.cos(axis_angle), math.sin(axis_angle), 0.0]), tilt), heading)
+        pts = case1.camera.normalized(case1.landmarks.array, pos, q)
+        s, _ = level_features(pts, gravity_direction(q), desired.z_star_m, desired.a_star)
+        if level_view is None:
+            level_view = s
+        np.testing.assert_allclose(s, level_view, atol=1e-12)
+        if tilt:
+            assert np.abs(point_features(pts, desired.z_star_m, desired.a_star) - level_view).max() > 0.05
+    assert level_view[2] == pytest.approx(2.0)  # a_n is the height
+
+
+def test_gravity_aligned_points_of_a_level_camera_are_unchanged():
+    pts = np.array([[0.1, 0.2], [-0.3, 0.05], [0.0, -0.1]])
+    np.testing.assert_allclose(gravity_aligned_points(pts, np.array([0, 0, -1.0])), pts, atol=1e-15)
+
+
+def test_rate_filter_recovers_a_constant_rate_from_noisy_frames():
+    rng = np.random.default_rng(1)
+    filt = FeatureRateFilter(0.5, 0.2)
+    truth = np.array([0.3, -0.2, -0.5, 0.05])
+    for k in range(200):
+        t = k * 0.033
+        rate = filt.update(truth * t + rng.normal(0, 1e-3, 4), t)
+    np.testing.assert_allclose(rate, truth, atol=0.05)
+    with pytest.raises(ValueError, match="alpha-beta"):
+        LevelSettings(rate_alpha=0.5, rate_beta=3.5)
+
+
+def _lateral_run(k, tau, d1=0.0, seconds=24.0, start=(0.05, 0.0, 0.5)):
+    case = load_case(CASES / "case1-level.toml")
+    return simulate(dataclasses.replace(
+        case, vehicle=dataclasses.replace(case.vehicle, d1_kg_m=d1),
+        controller=dataclasses.replace(case.controller, k_spring=(k, k, k)),
+        level=dataclasses.replace(case.level, tau_lateral_s=tau), start=Pose(start, 0.0),
+        info=dataclasses.replace(case.info, duration_s=seconds)))
+
+
+@pytest.mark.parametrize("k", [60.0, 100.0])
+def test_undamped_lateral_period_matches_the_prediction(k):
+    # docs/level-mode.md: w = g sqrt(m / k); tau = 0 and no drag leave an undamped oscillator
+    run = _lateral_run(k, tau=0.0)
+    x, t = run.position_m[:, 0], run.time_s
+    ups = [t[i] for i in range(1, len(x)) if x[i - 1] < 0 <= x[i]]
+    measured = float(np.diff(ups).mean())
+    predicted = 2 * math.pi / (9.81 * math.sqrt(0.9 / k))
+    assert measured == pytest.approx(predicted, rel=0.10)
+    assert np.abs(x[t > t[-1] - 5]).max() > 0.03  # no decay without damping
+
+
+def test_inside_the_damping_range_it_converges_without_drag_and_above_it_does_not():
+    good = _lateral_run(20.0, tau=0.8, start=(0.5, 0.5, 2.0))
+    assert good.position_error_m[good.time_s > 15].max() < 0.01
+    bad = _lateral_run(20.0, tau=6.0, start=(0.5, 0.5, 2.0))  # above 1 / (w^2 D) ~ 3.3 s
+    assert bad.diverged or bad.position_error_m[bad.time_s > 15].max() > 0.05
+
+
+def test_case1_level_in_process_converges_without_a_limit_cycle():
+    from sitl_plant.metrics import convergence_time, residual_p2p
+
+    run = simulate(load_case(CASES / "case1-level.toml"))
+    assert convergence_time(run) is not None and convergence_time(run) <= 15.0
+    assert residual_p2p(run) <= 0.01
