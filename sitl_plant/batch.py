@@ -33,6 +33,7 @@ CLAIMS = {
     "case5": "landmarks not below the goal: a little slower than Case 1",
     "case6": "2 px image noise: the vehicle's vibrations are smaller than the image's",
     "case7": "same height, with noise: image trajectories almost straight lines",
+    "case1-level": "(beyond the paper) level mode with d1 = 0.05 kg/m: converged <= 15 s, residual <= 1 cm",
 }
 
 
@@ -96,6 +97,11 @@ def _judge(results: dict[str, dict]) -> dict[str, tuple[str, str, str]]:
     def fmt_t(v):
         return "not converged" if v is None else f"{v:.1f} s"
 
+    def landed(name):
+        """The failsafe landing of a run that lost its landmarks, if any."""
+        events = results.get(name, {}).get("failsafe_events", [])
+        return next((e for e in events if "disarmed" in e), None)
+
     out = {}
     tels = {name: _telemetry(r) for name, r in results.items() if "error" not in r}
     if "case1" in tels:
@@ -107,9 +113,10 @@ def _judge(results: dict[str, dict]) -> dict[str, tuple[str, str, str]]:
         z1, z2 = _lateral_zero_crossings(tels["case1"]), _lateral_zero_crossings(tels["case2"])
         slower = t2 is None or (t1 is not None and t2 > t1)
         diverged = results["case2"]["final_position_error_m"] > 0.5
+        lost = landed("case2")
         out["case2"] = (f"{fmt_t(t2)}; {z2} lateral overshoots (Case 1: {z1}); final error "
-                        f"{results['case2']['final_position_error_m']:.2f} m",
-                        "no (diverges)" if diverged else "match" if slower and z2 > z1 else "no",
+                        f"{results['case2']['final_position_error_m']:.2f} m" + (f"; landmarks lost, failsafe landing ({lost})" if lost else ""),
+                        "no (diverges)" if diverged or lost else "match" if slower and z2 > z1 else "no",
                         "slower than Case 1 and more lateral overshoots, without diverging")
     if "case3" in tels and "case1" in tels:
         r1, r3 = results["case1"]["residual_p2p_m"], results["case3"]["residual_p2p_m"]
@@ -117,7 +124,9 @@ def _judge(results: dict[str, dict]) -> dict[str, tuple[str, str, str]]:
                         "match" if r3 > 2 * r1 else "no", "residual p-p over the last 10 s > 2x Case 1's")
     if "case4" in tels and "case3" in tels:
         r3, r4 = results["case3"]["residual_p2p_m"], results["case4"]["residual_p2p_m"]
-        out["case4"] = (f"residual {r4 * 100:.1f} cm p-p (Case 3: {r3 * 100:.1f} cm), {fmt_t(t('case4'))}",
+        lost = landed("case4")
+        out["case4"] = (f"residual {r4 * 100:.1f} cm p-p (Case 3: {r3 * 100:.1f} cm), {fmt_t(t('case4'))}"
+                        + (f"; landmarks lost, failsafe landing ({lost})" if lost else ""),
                         "match" if r4 < r3 and t("case4") is not None else "no", "converged, residual below Case 3's")
     if "case5" in tels and "case1" in tels:
         t1, t5 = t("case1"), t("case5")
@@ -136,13 +145,19 @@ def _judge(results: dict[str, dict]) -> dict[str, tuple[str, str, str]]:
         s = _straightness(tels["case7"])
         out["case7"] = (f"image paths deviate at most {s * 100:.0f}% of their length from a straight line; {fmt_t(t('case7'))}",
                         "match" if s < 0.2 else "no", "largest deviation from the chord < 20% of its length")
+    if "case1-level" in tels:
+        r = results["case1-level"]
+        tl = t("case1-level")
+        out["case1-level"] = (f"converged at {fmt_t(tl)}, residual {r['residual_p2p_m'] * 1000:.2f} mm p-p",
+                              "match" if tl is not None and tl <= 15.0 and r["residual_p2p_m"] <= 0.01 else "no",
+                              "converged within 15 s, residual p-p <= 1 cm")
     for name, r in results.items():
         if "error" in r:
             out[name] = ("run failed: " + " / ".join(r["error"][-3:]), "no", "the run must finish")
     return out
 
 
-def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str) -> None:
+def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str, level_tables=None) -> None:
     figures = report.parent / "figures"
     figures.mkdir(parents=True, exist_ok=True)
     lines = [
@@ -170,6 +185,16 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         tc = "-" if r["convergence_time_s"] is None else f"{r['convergence_time_s']:.2f}"
         lines.append(f"| {name} | {r['converged']} | {tc} | {r['final_position_error_m']:.4f} | {r['final_yaw_error_rad']:.4f} | "
                      f"{r['residual_p2p_m']:.4f} | {r['max_tilt_rad']:.3f} | {r['frames_used']}/{r['frames_published']} | {r['wall_time_s']:.1f} |")
+    if level_tables:
+        comparison, sweep = level_tables
+        lines += ["", "## Level mode against the paper's (in process)", "",
+                  "Beyond the paper (`docs/level-mode.md`): the paper's mode with its d1 = 10 kg/m against the level mode "
+                  "at d1 = 10, 0.05 and 0 kg/m; 2 px point noise in Case 6. In-process runs of the same cores "
+                  "(`python -m sitl_plant.level_report`), rotors unlimited as in the cases.", "", comparison, "",
+                  "### Rotor saturation: how far each mode reaches", "",
+                  "Rotors limited to 0-6 N each (24 N, thrust-to-weight 2.7, as `configs/plant.toml`); start at the given "
+                  "height, offset diagonally, yaw 0.2 pi, goal Point A; paper mode with d1 = 10 and K = 100, level mode "
+                  "with d1 = 0.05 and K = 20; run for 30 s + 2 s per metre of height.", "", sweep]
     lines += ["", "## Figures", ""]
     for name in sorted(results):
         if "error" not in results[name]:
@@ -183,7 +208,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
 
 def run_batch(cases: list[str], jobs: int, out: Path, report: Path) -> int:
     """Run ``cases`` (default: Cases 1-7) ``jobs`` at a time; write ``report``. Exit 0 if all ran."""
-    paths = [Path(c) for c in cases] or sorted((CONFIGS / "cases").glob("case[1-7].toml"))
+    paths = [Path(c) for c in cases] or [*sorted((CONFIGS / "cases").glob("case[1-7].toml")), CONFIGS / "cases" / "case1-level.toml"]
     out.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         futures = {p.stem: pool.submit(_run_one, p, out) for p in paths}
@@ -195,6 +220,12 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path) -> int:
             print(f"{name}: {status}", file=sys.stderr)
     verdicts = _judge(results)
     report.parent.mkdir(parents=True, exist_ok=True)
-    _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(cases))
+    level_tables = None
+    if not cases:
+        from sitl_plant.level_report import comparison_rows, comparison_table, saturation_sweep, sweep_table
+
+        print("level-mode tables (in process) ...", file=sys.stderr)
+        level_tables = (comparison_table(comparison_rows()), sweep_table(saturation_sweep()))
+    _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(cases), level_tables)
     print(f"wrote {report}", file=sys.stderr)
     return 0 if all("error" not in r for r in results.values()) else 1

@@ -122,7 +122,7 @@ def _trajectory(case: Case, obs: _Observer, t0: float, t_end: float) -> tuple[Tr
     used = [f for f in features if "s" in f]
     used_t = np.array([f["stamp_ns"] for f in used]) * 1e-9
     held = np.array([used[max(int(np.searchsorted(used_t, x, side="right")) - 1, 0)]["s"] for x in t]) if used else np.tile(desired.s_star, (len(t), 1))
-    after = [f for f in used if f["stamp_ns"] * 1e-9 >= t0]
+    after = [f for f in used if t0 <= f["stamp_ns"] * 1e-9 <= t_end]
     last = truth[-1]
     position = np.array([r["position_enu_m"] for r in truth])
     run = Trajectory(
@@ -161,9 +161,9 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"
     folder.mkdir(parents=True, exist_ok=True)
     namespace = f"sitl-{uuid.uuid4().hex[:10]}"
-    mav_port, zenoh_port, companion_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_STREAM)
+    mav_port, zenoh_port, observer_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-    companion_endpoint = f"tcp/127.0.0.1:{companion_port}"
+    observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
     py = sys.executable
     plant_args = [py, "-m", "sitl_plant.server", "--config", str(options.plant_config), "--case", str(case_path),
                   "--mavlink", f"udpin:127.0.0.1:{mav_port}", "--namespace", namespace,
@@ -175,10 +175,11 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         companion_args += ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
         observer_conf = {"mode": "router", "listen": [endpoint]}
     else:
-        # peers do not route for each other: the observer connects to both processes
+        # peers do not route for each other: the observer reaches the plant, the companion reaches
+        # both, each connection made by the one who starts later so that no early sample is lost
         plant_args += ["--zenoh-listen", endpoint]
-        companion_args += ["--zenoh-connect", endpoint, "--zenoh-listen", companion_endpoint]
-        observer_conf = {"mode": "peer", "connect": [endpoint, companion_endpoint]}
+        companion_args += ["--zenoh-connect", endpoint, "--zenoh-connect", observer_endpoint]
+        observer_conf = {"mode": "peer", "connect": [endpoint], "listen": [observer_endpoint]}
     env = _companion_env(case, options)
     (folder / "companion.env").write_text("".join(f"{k}={v}\n" for k, v in env.items()))
     obs = _Observer()

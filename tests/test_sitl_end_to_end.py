@@ -48,3 +48,19 @@ def test_case1_torque_mode_converges_and_matches_rates_mode(rates_run):
 @pytest.mark.parametrize("encoding", ["jpeg", "ros2"])
 def test_case1_with_jpeg_and_ros2_frames(encoding):
     _assert_case1_converged(_fly(("--encoding", encoding), ("--frame-encoding", encoding)))
+
+
+def test_case1_level_mode_with_realistic_drag_through_ibvs_sitl(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from tests.conftest import CASES
+
+    proc = subprocess.run([sys.executable, "-m", "sitl_plant.ibvs_sitl", "run", str(CASES / "case1-level.toml"), "--json",
+                           "--duration", "20", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["controller"] == "level" and summary["converged"]
+    assert summary["convergence_time_s"] <= 15.0
+    assert summary["residual_p2p_m"] <= 0.01

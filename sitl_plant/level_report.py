@@ -1,0 +1,97 @@
+"""The level mode against the paper's, in process: the comparison table and the saturation sweep.
+
+Both run :func:`sitl_plant.closed_loop.simulate` (the same cores as the two
+processes, no I/O; landmark points with Gaussian noise, no blob rendering).
+``python -m sitl_plant.level_report`` prints the two markdown tables;
+``ibvs-sitl batch`` puts them into ``docs/reproduction.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+from sitl_plant.case import Case, Pose, load_case
+from sitl_plant.closed_loop import simulate
+from sitl_plant.metrics import convergence_time, residual_p2p
+from sitl_plant.orchestrator import CONFIGS
+
+__all__ = ["comparison_rows", "comparison_table", "saturation_sweep", "sweep_table"]
+
+CASES = CONFIGS / "cases"
+ROTOR_LIMITS_N = (0.0, 6.0)  # per rotor, as configs/plant.toml: 24 N total, thrust-to-weight 2.7
+
+
+def _with(case: Case, d1: float | None = None, limits: tuple[float, float] | None = None, start: Pose | None = None,
+          duration_s: float | None = None) -> Case:
+    if d1 is not None:
+        case = dataclasses.replace(case, vehicle=dataclasses.replace(case.vehicle, d1_kg_m=d1))
+    if limits is not None:
+        case = dataclasses.replace(case, rotors=dataclasses.replace(case.rotors, min_thrust_n=limits[0], max_thrust_n=limits[1]))
+    if start is not None:
+        case = dataclasses.replace(case, start=start)
+    if duration_s is not None:
+        case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration_s))
+    return case
+
+
+def _measure(case: Case) -> dict:
+    run = simulate(case)
+    t = convergence_time(run)
+    return {"converged": t is not None, "t": t, "residual": residual_p2p(run), "peak_thrust": float(run.thrust_n.max()),
+            "max_tilt": float(run.tilt_rad.max()), "final": float(run.position_error_m[-1]), "diverged": run.diverged,
+            "saturated": float(run.saturated.mean())}
+
+
+def comparison_rows() -> list[tuple[str, str, float, dict]]:
+    """(case, mode, d1, metrics): paper at d1 = 10 and level at d1 = 10, 0.05, 0 for Cases 1, 5, 6."""
+    jobs = []
+    for n in (1, 5, 6):
+        jobs.append((f"case{n}", "paper", 10.0, _with(load_case(CASES / f"case{n}.toml"), d1=10.0)))
+        for d1 in (10.0, 0.05, 0.0):
+            jobs.append((f"case{n}", "level", d1, _with(load_case(CASES / f"case{n}-level.toml"), d1=d1)))
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_measure, [job[3] for job in jobs]))
+    return [(name, mode, d1, r) for (name, mode, d1, _), r in zip(jobs, results)]
+
+
+def _t(r: dict) -> str:
+    return f"{r['t']:.1f}" if r["converged"] else ("diverged" if r["diverged"] else f"no ({r['final']:.2f} m)")
+
+
+def comparison_table(rows) -> str:
+    lines = ["| case | mode | d1 (kg/m) | convergence (s) | residual p-p (m) | peak thrust (N) | max tilt (rad) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, mode, d1, r in rows:
+        lines.append(f"| {name} | {mode} | {d1:g} | {_t(r)} | {r['residual']:.4f} | {r['peak_thrust']:.1f} | {r['max_tilt']:.2f} |")
+    return "\n".join(lines)
+
+
+def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 1.0, 2.0)) -> list[tuple[str, float, float, dict]]:
+    """Start (offset, offset, height) with yaw 0.2 pi -> Point A, rotors limited to 0-6 N each."""
+    jobs = []
+    for mode, path, d1 in (("paper", CASES / "case1.toml", 10.0), ("level", CASES / "case1-level.toml", 0.05)):
+        base = load_case(path)
+        for h in heights:
+            for off in offsets:
+                case = _with(base, d1=d1, limits=ROTOR_LIMITS_N, start=Pose((off / math.sqrt(2), off / math.sqrt(2), h), 0.2 * math.pi),
+                             duration_s=30.0 + 2.0 * h)
+                jobs.append((mode, h, off, case))
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_measure, [job[3] for job in jobs]))
+    return [(mode, h, off, r) for (mode, h, off, _), r in zip(jobs, results)]
+
+
+def sweep_table(rows) -> str:
+    lines = ["| mode | start height (m) | lateral offset (m) | convergence (s) | max tilt (rad) | saturated steps |",
+             "|---|---|---|---|---|---|"]
+    for mode, h, off, r in rows:
+        lines.append(f"| {mode} | {h:g} | {off:g} | {_t(r)} | {r['max_tilt']:.2f} | {r['saturated'] * 100:.1f}% |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(comparison_table(comparison_rows()))
+    print()
+    print(sweep_table(saturation_sweep()))
