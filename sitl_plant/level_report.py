@@ -44,6 +44,13 @@ def _measure(case: Case) -> dict:
             "saturated": float(run.saturated.mean())}
 
 
+def _measure_all(jobs: list[tuple]) -> list[tuple]:
+    """Run the case (last item) of every job on both cores; returns (job labels..., metrics)."""
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        results = list(pool.map(_measure, [job[-1] for job in jobs]))
+    return [(*job[:-1], r) for job, r in zip(jobs, results)]
+
+
 def comparison_rows() -> list[tuple[str, str, float, dict]]:
     """(case, mode, d1, metrics): paper at d1 = 10 and level at d1 = 10, 0.05, 0 for Cases 1, 5, 6."""
     jobs = []
@@ -51,9 +58,7 @@ def comparison_rows() -> list[tuple[str, str, float, dict]]:
         jobs.append((f"case{n}", "paper", 10.0, _with(load_case(CASES / f"case{n}.toml"), d1=10.0)))
         for d1 in (10.0, 0.05, 0.0):
             jobs.append((f"case{n}", "level", d1, _with(load_case(CASES / f"case{n}-level.toml"), d1=d1)))
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_measure, [job[3] for job in jobs]))
-    return [(name, mode, d1, r) for (name, mode, d1, _), r in zip(jobs, results)]
+    return _measure_all(jobs)
 
 
 def _t(r: dict) -> str:
@@ -78,9 +83,7 @@ def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 1.0, 2
                 case = _with(base, d1=d1, limits=ROTOR_LIMITS_N, start=Pose((off / math.sqrt(2), off / math.sqrt(2), h), 0.2 * math.pi),
                              duration_s=30.0 + 2.0 * h)
                 jobs.append((mode, h, off, case))
-    with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_measure, [job[3] for job in jobs]))
-    return [(mode, h, off, r) for (mode, h, off, _), r in zip(jobs, results)]
+    return _measure_all(jobs)
 
 
 def sweep_table(rows) -> str:
