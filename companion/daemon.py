@@ -164,7 +164,10 @@ class Companion:
         except FrameError as exc:
             self._once("bad_info", f"camera info ignored: {exc}")
             return
-        self.extractor = self._make_extractor(Intrinsics(info.fx, info.fy, info.cx, info.cy, tuple(info.d)))
+        intrinsics = Intrinsics(info.fx, info.fy, info.cx, info.cy, tuple(info.d))
+        if self.extractor is None or self.extractor.intrinsics != intrinsics:
+            self.extractor = self._make_extractor(intrinsics)
+            log_event("camera_info", fx=info.fx, fy=info.fy, cx=info.cx, cy=info.cy, d=list(info.d))
 
     def _once(self, key: str, message: str) -> None:
         self.counts[key] += 1

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from companion.image_wire import Frame, encode_frame
+from companion.image_wire import CameraInfo, Frame, encode_frame
 from companion.mavlink_frames import quat_enu_flu_to_ned_frd
 from companion.mavlink_io import mavutil, open_link
 from companion.zenoh_session import open_session
@@ -29,6 +29,9 @@ class Camera(threading.Thread):
     def __init__(self, session, case, position):
         super().__init__(daemon=True)
         self.pub = session.declare_publisher("ibvs/camera/image")
+        self.info = session.declare_publisher("ibvs/camera/info")
+        cam = case.camera
+        self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
         self.image = Renderer(case.camera, case.landmarks.array).render(np.asarray(position, float), case.goal.quat)
         self.stop = threading.Event()
 
@@ -36,6 +39,7 @@ class Camera(threading.Thread):
         seq = 0
         while not self.stop.is_set():
             self.pub.put(encode_frame(Frame(self.image, seq * 33_000_000, seq)))
+            self.info.put(self.info_payload)
             seq += 1
             time.sleep(0.033)
 
@@ -69,15 +73,16 @@ class Fcu:
 
 
 @pytest.fixture
-def companion_vs_peers(case1):
+def companion_vs_peers(case1, request):
     mav_port, zenoh_port = free_port(), free_tcp_port()
+    env = getattr(request, "param", {})
     fcu = Fcu(mav_port)
     with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
         camera = Camera(session, case1, (0.05, 0.0, 0.6))
         camera.start()
         args = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
                 "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]
-        with running(args) as proc:
+        with running(args, env=env) as proc:
             yield fcu, proc, camera
         camera.stop.set()
         camera.join()
@@ -152,3 +157,15 @@ def test_fcu_heartbeat_loss_stops_the_stream(companion_vs_peers):
             fcu.received.append(msg)
     assert len(fcu.setpoints()) == count
     assert "to=WAIT_FCU" in proc.output()
+
+
+@pytest.mark.parametrize("companion_vs_peers", [{"IBVS_CAMERA_SOURCE": '"topic"', "IBVS_CAMERA_FX_PX": "50.0"}], indirect=True)
+def test_intrinsics_from_the_camera_info_topic_replace_the_config(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
+        fcu.step()
+    assert len(fcu.setpoints()) >= 50, proc.output()
+    # with fx = 50 px the features would be 2.7x too large; from the topic (133 px) the torque is
+    # the same small correction as with the right config: pitch-rate setpoint well below 1 rad/s
+    assert 0 < fcu.setpoints()[-1].body_pitch_rate < 1.0

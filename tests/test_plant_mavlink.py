@@ -198,3 +198,22 @@ def test_signing_rejects_unsigned_and_wrongly_signed(tmp_path):
         assert wait_for(good, "SYS_STATUS", 2.0).errors_comm >= 2
         good.close()
     assert "bad signature" in proc.output()
+
+
+@pytest.mark.parametrize("plant", [("--case", HOVER_CASE)], indirect=True)
+def test_mavlink_frd_ned_telemetry_converts_back_to_the_ground_truth(plant):
+    """ATTITUDE_QUATERNION / LOCAL_POSITION_NED through companion.mavlink_frames = the case's start pose."""
+    import numpy as np
+
+    from companion.mavlink_frames import ned_to_enu, quat_ned_frd_to_enu_flu
+    from sitl_plant.case import load_case
+
+    link, _ = plant
+    start = load_case(HOVER_CASE).start
+    q = wait_for(link, "ATTITUDE_QUATERNION", 2.0)
+    pos = wait_for(link, "LOCAL_POSITION_NED", 2.0)
+    back = quat_ned_frd_to_enu_flu(np.array([q.q1, q.q2, q.q3, q.q4]))
+    assert min(np.abs(back - start.quat).max(), np.abs(back + start.quat).max()) < 1e-6
+    np.testing.assert_allclose(ned_to_enu(np.array([pos.x, pos.y, pos.z])), start.position_m, atol=1e-6)
+    att = wait_for(link, "ATTITUDE", 2.0)
+    assert att.yaw == pytest.approx(math.pi / 2 - start.yaw_rad, abs=1e-6)  # NED heading of an ENU yaw
