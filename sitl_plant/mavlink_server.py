@@ -218,6 +218,10 @@ class MavlinkServer:
     def _accept_setpoint(self, sp, stamp_step: float) -> None:
         self.plant.fc.on_setpoint(sp, self.plant.time_s)
         step = int(round(stamp_step))
+        if step > self.plant.k:
+            if self.plant.config.clock.mode == "lockstep":  # a stamp from the future must not unlock the clock
+                self._reject("lockstep setpoint stamped ahead of the plant's clock (applied, answers no step)")
+            return
         if self.answered_step is None or step > self.answered_step:
             self.answered_step = step
 

@@ -25,6 +25,7 @@ configuration, 3 a port or endpoint could not be opened.
 from __future__ import annotations
 
 import argparse
+import dataclasses as dc
 import json
 import logging
 import select
@@ -225,8 +226,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _apply_flags(config: PlantConfig, args) -> PlantConfig:
-    import dataclasses as dc
-
     if args.mavlink:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, urls=tuple(args.mavlink)))
     if args.signing_key:

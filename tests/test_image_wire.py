@@ -40,7 +40,7 @@ def test_jpeg_is_close_and_keeps_metadata():
     "payload, encoding, message",
     [
         (b"short", "raw", "shorter than"),
-        (b"XXXX" + bytes(28), "raw", "bad frame header"),
+        (b"NOPE" + bytes(28), "raw", "bad frame header"),
         (encode_frame(Frame(np.zeros((4, 4), np.uint8), 0, 0), "raw")[:-3], "raw", "needs 16 bytes"),
         (b"\x00\x01\x00\x00garbage", "ros2", "not a CDR"),
         (b"", "png", "unknown frame encoding"),
