@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["BlobDetector", "detect_blobs"]
+__all__ = ["BlobDetector"]
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,3 @@ class BlobDetector:
         pts = np.array(out, dtype=float).reshape(-1, 2)
         return pts[np.argsort(pts[:, 0])]
 
-
-def detect_blobs(image: np.ndarray, threshold: int = 170) -> np.ndarray:
-    """Centroids (M, 2) px of bright blobs, with default detector settings."""
-    return BlobDetector(threshold=threshold).detect(image)

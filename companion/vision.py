@@ -68,9 +68,6 @@ class FeatureExtractor:
         self.z_star_m, self.a_star = z_star_m, a_star
         self.offset = np.asarray(camera_offset_flu_m, dtype=float)
 
-    def normalized_points(self, image: np.ndarray) -> np.ndarray:
-        return self.intrinsics.normalize(self.detector.detect(image))
-
     def measure(self, image: np.ndarray, stamp_ns: int) -> FeatureMeasurement | Rejected:
         pixels = self.detector.detect(image)
         if len(pixels) != self.point_count:

@@ -17,7 +17,6 @@ really produce is returned.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +63,3 @@ class Mixer:
         thrust, torque = self.wrench(rotors)
         return thrust, torque, saturated
 
-    @property
-    def unlimited(self) -> bool:
-        return math.isinf(self.limits.min_n) and math.isinf(self.limits.max_n)
