@@ -15,7 +15,7 @@ import pytest
 
 from companion.image_wire import CameraInfo, Frame, encode_frame
 from companion.mavlink_frames import quat_enu_flu_to_ned_frd
-from companion.mavlink_io import mavutil, open_link
+from companion.mavlink_io import load_signing_key, mavutil, open_link
 from companion.zenoh_session import open_session
 from sitl_plant.render import Renderer
 from tests.processes import free_port, free_tcp_port, running
@@ -47,8 +47,8 @@ class Camera(threading.Thread):
 class Fcu:
     """A minimal flight controller on MAVLink: heartbeats, attitude and IMU at 200 Hz, acks everything."""
 
-    def __init__(self, port):
-        self.link = open_link(f"udpin:127.0.0.1:{port}", 1, 1)
+    def __init__(self, port, signing_key=None):
+        self.link = open_link(f"udpin:127.0.0.1:{port}", 1, 1, signing_key)
         self.t_us = 0
         self.received = []
 
@@ -73,10 +73,16 @@ class Fcu:
 
 
 @pytest.fixture
-def companion_vs_peers(case1, request):
+def companion_vs_peers(case1, request, tmp_path):
     mav_port, zenoh_port = free_port(), free_tcp_port()
-    env = getattr(request, "param", {})
-    fcu = Fcu(mav_port)
+    env = dict(getattr(request, "param", {}))
+    key = None
+    if "SIGNING" in env:  # both ends sign with the same key file
+        key_file = tmp_path / "key"
+        key_file.write_text(env.pop("SIGNING"))
+        key = load_signing_key(key_file)
+        env["IBVS_MAVLINK_SIGNING_KEY_FILE"] = f'"{key_file}"'
+    fcu = Fcu(mav_port, key)
     with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
         camera = Camera(session, case1, (0.05, 0.0, 0.6))
         camera.start()
@@ -169,3 +175,13 @@ def test_intrinsics_from_the_camera_info_topic_replace_the_config(companion_vs_p
     # with fx = 50 px the features would be 2.7x too large; from the topic (133 px) the torque is
     # the same small correction as with the right config: pitch-rate setpoint well below 1 rad/s
     assert 0 < fcu.setpoints()[-1].body_pitch_rate < 1.0
+
+
+@pytest.mark.parametrize("companion_vs_peers", [{"SIGNING": "a shared passphrase"}], indirect=True)
+def test_signed_link_both_ways(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
+        fcu.step()
+    assert len(fcu.setpoints()) >= 50, proc.output()  # the FCU link drops unsigned input
+    assert fcu.link.mav.signing.goodsig_count > 50 and fcu.link.mav.signing.badsig_count == 0

@@ -120,3 +120,10 @@ def test_bad_case_file_exits_2_with_the_reason(tmp_path):
     proc = _run(tmp_path, str(bad))
     assert proc.returncode == 2
     assert "unknown key" in proc.stderr
+
+
+def test_realtime_clock_runs_at_wall_speed(tmp_path):
+    proc = _run(tmp_path, "--json", "--duration", "2", "--realtime")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert 0.8 <= summary["real_time_factor"] <= 1.1 and summary["frames_used"] > 0
