@@ -33,8 +33,11 @@ class ComplementaryGravity:
         self.y: np.ndarray | None = None
 
     def update(self, gyro_flu_rad_s: np.ndarray, accel_flu_m_s2: np.ndarray, dt_s: float) -> np.ndarray:
-        """Advance by ``dt_s`` with one IMU sample; returns the new ``y``."""
+        """Advance by ``dt_s`` with one IMU sample; returns the new ``y``. A non-finite sample is
+        skipped (the estimate is kept), so one bad packet cannot poison the filter."""
         f = np.asarray(accel_flu_m_s2, dtype=float)
+        if not (np.all(np.isfinite(f)) and np.all(np.isfinite(gyro_flu_rad_s)) and math.isfinite(dt_s)):
+            return self.y if self.y is not None else np.array([0.0, 0.0, -1.0])
         norm_f = math.sqrt(float(f @ f))
         measured = -f / norm_f if norm_f > 1e-3 else None
         if self.y is None:

@@ -130,3 +130,10 @@ def test_bad_configuration_names_the_key(tmp_path, text, env, message):
 def test_shipped_configs_load():
     for name in ("companion.toml", "sitl/companion.toml"):
         load_companion_config(ROOT / "configs" / name, environ={})
+
+
+def test_complementary_filter_skips_non_finite_samples():
+    filt = ComplementaryGravity()
+    y0 = filt.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), 1e-3)
+    np.testing.assert_allclose(filt.update(np.array([math.nan, 0, 0]), np.array([0.0, 0.0, 9.81]), 1e-3), y0)
+    assert np.all(np.isfinite(filt.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), 1e-3)))
