@@ -345,7 +345,10 @@ class Companion:
                         break
                     if msg is None:
                         break
-                    self._handle(link, msg, time.monotonic())
+                    try:
+                        self._handle(link, msg, time.monotonic())
+                    except Exception as exc:  # one bad message must not stop the daemon
+                        self._once(f"unhandled_{msg.get_type()}", f"{type(exc).__name__}: {exc}")
         finally:
             for what in self.supervisor.stop():
                 self._request(link, what)

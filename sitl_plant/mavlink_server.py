@@ -179,7 +179,10 @@ class MavlinkServer:
             return
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
-            handler(link, msg)
+            try:
+                handler(link, msg)
+            except Exception as exc:  # a message we cannot use must not stop the plant
+                self._reject(f"{kind} not handled: {type(exc).__name__}: {exc}")
 
     def _for_us(self, msg) -> bool:
         return getattr(msg, "target_system", 1) in (0, 1)
