@@ -5,17 +5,19 @@ import time
 from pathlib import Path
 
 from companion.mavlink_io import mavutil
-from tests.processes import free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
+from tests.processes import ROOT, free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
 
 mav = mavutil.mavlink
 HOVER_CASE = str(Path(__file__).parent / "cases" / "hover1m.toml")
 HOVER_THRUST = 0.9 * 9.81 / 24.0
+SITL_PLANT = ROOT / "configs" / "sitl" / "plant.toml"
 
 
 def _fly_lockstep(sim_seconds: float) -> tuple[list, float]:
     """Answer every step of a lockstep plant with a scripted setpoint; return the telemetry seen."""
     port = free_port()
-    with running(plant_args(port, free_tcp_port(), "--clock", "lockstep", "--case", HOVER_CASE)) as proc:
+    # the SITL config waits 1 s (not 0.1 s) for an answer, so a busy machine cannot break lockstep
+    with running(plant_args(port, free_tcp_port(), "--config", str(SITL_PLANT), "--case", HOVER_CASE)) as proc:
         link = gcs_link(port)
         hello(link)
         record = []
