@@ -4,10 +4,18 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 from pathlib import Path
 
-__all__ = ["ChildFailed", "ChildProcess"]
+__all__ = ["ChildFailed", "ChildProcess", "free_port"]
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port free on 127.0.0.1 right now, UDP (default) or TCP (``socket.SOCK_STREAM``)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 class ChildFailed(RuntimeError):

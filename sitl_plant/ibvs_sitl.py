@@ -51,17 +51,18 @@ def format_table(summary: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _refresh_s() -> float:
-    """Progress refresh: smooth on a terminal, a line every 5 s in a log."""
-    return 0.2 if sys.stderr.isatty() else 5.0
+def _progress_bar(total_s: float, show: bool) -> tqdm:
+    """Sim-time progress on stderr: smooth on a terminal, a line every 5 s in a log."""
+    return tqdm(total=total_s, unit="sim s", file=sys.stderr, disable=not show,
+                mininterval=0.2 if sys.stderr.isatty() else 5.0,
+                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}{postfix}]")
 
 
 def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool) -> tuple[dict, Path]:
     case = load_case(case_path)
     if duration is not None:
         case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
-    bar = tqdm(total=case.info.duration_s, unit="sim s", file=sys.stderr, disable=not show, mininterval=_refresh_s(),
-               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}{postfix}]")
+    bar = _progress_bar(case.info.duration_s, show)
     started = time.perf_counter()
 
     def progress(sim_time_s: float) -> None:
@@ -77,8 +78,7 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
 
 
 def _sitl(case_path: str, options: SitlOptions, out_root: Path, show: bool) -> tuple[dict, Path]:
-    bar = tqdm(total=1.0, unit="sim s", file=sys.stderr, disable=not show, mininterval=_refresh_s(),
-               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}{postfix}]")
+    bar = _progress_bar(1.0, show)
 
     def progress(sim_s: float, total_s: float, rtf: float) -> None:
         bar.total = total_s

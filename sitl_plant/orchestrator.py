@@ -31,12 +31,12 @@ import numpy as np
 
 from companion.zenoh_session import open_session
 from sitl_plant.case import Case, load_case
-from sitl_plant.child_process import ChildFailed, ChildProcess
+from sitl_plant.child_process import ChildFailed, ChildProcess, free_port
 from sitl_plant.closed_loop import Trajectory
 from sitl_plant.figure import write_figure
 from sitl_plant.metrics import summarize
 
-__all__ = ["SitlOptions", "ChildFailed", "run_sitl", "write_run_folder", "CONFIGS"]
+__all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder", "CONFIGS"]
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 _START_TIMEOUT_S = 90.0
@@ -54,14 +54,10 @@ class SitlOptions:
     companion_config: Path = CONFIGS / "sitl" / "companion.toml"
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
-class _Observer:
+class Observer:
+    """JSON samples of a run's Zenoh topics: truth (50 Hz), companion features, plant events."""
+
     truth: list = field(default_factory=list)
     features: list = field(default_factory=list)
     events: list = field(default_factory=list)
@@ -111,7 +107,7 @@ def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
     return env
 
 
-def _trajectory(case: Case, obs: _Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
+def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
     with obs.lock:
         truth = [r for r in obs.truth if t0 - 1e-9 <= r["time_us"] * 1e-6 <= t_end + 1e-9]
         features = [f for f in obs.features if f["stamp_ns"] * 1e-9 >= t0 - 0.05]
@@ -161,7 +157,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"
     folder.mkdir(parents=True, exist_ok=True)
     namespace = f"sitl-{uuid.uuid4().hex[:10]}"
-    mav_port, zenoh_port, observer_port = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM), _free_port(socket.SOCK_STREAM)
+    mav_port, zenoh_port, observer_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
     py = sys.executable
@@ -182,7 +178,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         observer_conf = {"mode": "peer", "connect": [endpoint], "listen": [observer_endpoint]}
     env = _companion_env(case, options)
     (folder / "companion.env").write_text("".join(f"{k}={v}\n" for k, v in env.items()))
-    obs = _Observer()
+    obs = Observer()
     children: list[ChildProcess] = []
     started = time.perf_counter()
     try:

@@ -14,16 +14,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from companion.mavlink_io import open_link
-from sitl_plant.child_process import ChildProcess
+from sitl_plant.child_process import ChildProcess, free_port
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    """A port that is free on 127.0.0.1 for UDP (default) or TCP right now."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def free_tcp_port() -> int:

@@ -6,17 +6,16 @@ session and can talk to the plant on a second MAVLink link (a GCS).
 
 from __future__ import annotations
 
-import json
 import math
 import sys
-import threading
 import time
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from companion.zenoh_session import open_session
+from sitl_plant.orchestrator import Observer
 from tests.processes import ROOT, Process, free_port, free_tcp_port, gcs_link
 
 SITL_PLANT = ROOT / "configs" / "sitl" / "plant.toml"
@@ -24,30 +23,12 @@ SITL_COMPANION = ROOT / "configs" / "sitl" / "companion.toml"
 CASE1 = ROOT / "configs" / "cases" / "case1.toml"
 
 
-@dataclass
-class Truth:
-    """Ground truth samples: time (s), position (m, world z-up), quaternion, armed, mode."""
-
-    rows: list = field(default_factory=list)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def on_sample(self, sample) -> None:
-        data = json.loads(sample.payload.to_bytes())
-        with self.lock:
-            self.rows.append(data)
-
-    def latest_time_s(self) -> float:
-        with self.lock:
-            return self.rows[-1]["time_us"] * 1e-6 if self.rows else -1.0
-
-    def arrays(self):
-        with self.lock:
-            rows = list(self.rows)
-        t = np.array([r["time_us"] for r in rows]) * 1e-6
-        p = np.array([r["position_enu_m"] for r in rows])
-        q = np.array([r["quat_enu_flu"] for r in rows])
-        active = np.array([r["armed"] and r["mode"] == "OFFBOARD" for r in rows])
-        return t, p, q, active, rows
+def truth_arrays(obs: Observer):
+    """Time (s), position (m, world z-up) and quaternion (FLU -> world) of the truth samples."""
+    with obs.lock:
+        rows = list(obs.truth)
+    t = np.array([r["time_us"] for r in rows]) * 1e-6
+    return t, np.array([r["position_enu_m"] for r in rows]), np.array([r["quat_enu_flu"] for r in rows])
 
 
 def yaw(q: np.ndarray) -> np.ndarray:
@@ -59,7 +40,7 @@ def yaw(q: np.ndarray) -> np.ndarray:
 class SitlRun:
     plant: Process
     companion: Process | None
-    truth: Truth
+    truth: Observer
     mavlink_port: int
     observer_port: int
     zenoh_port: int
@@ -82,10 +63,9 @@ class SitlRun:
 
     def release_time(self) -> float:
         """When the plant released the vehicle (sim s), as it reports it."""
-        *_, rows = self.truth.arrays()
-        released = rows[-1].get("release_time_us") if rows else None
+        released = self.truth.release_time_s()
         assert released is not None, "never armed in OFFBOARD"
-        return released * 1e-6
+        return released
 
 
 def plant_command(mavlink_port, observer_port, zenoh_port, case=CASE1, *extra):
@@ -103,13 +83,13 @@ def companion_command(mavlink_port, zenoh_port, *extra):
 def sitl(case=CASE1, plant_extra=(), companion_extra=(), start_companion=True):
     """Start plant (+ companion) and a truth observer; everything is ended on exit."""
     mavlink_port, observer_port, zenoh_port = free_port(), free_port(), free_tcp_port()
-    truth = Truth()
+    truth = Observer()
     args = plant_command(mavlink_port, observer_port, zenoh_port, case, *plant_extra)
     with ExitStack() as stack:
         plant = Process(args)
         stack.callback(plant.stop)
         session = stack.enter_context(open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]))
-        session.declare_subscriber("ibvs/truth/pose", truth.on_sample)
+        session.declare_subscriber("ibvs/truth/pose", truth.subscriber(truth.truth))
         deadline = time.monotonic() + 60.0
         while truth.latest_time_s() < 0:  # the observer sees the plant before anything moves
             assert plant.popen.poll() is None and time.monotonic() < deadline, plant.output()
@@ -123,7 +103,7 @@ def sitl(case=CASE1, plant_extra=(), companion_extra=(), start_companion=True):
 
 def errors_after_release(run: SitlRun, goal=(0.0, 0.0, 0.5), goal_yaw=0.0):
     """(t since release, position error m, yaw error rad, positions) of the truth record."""
-    t, p, q, active, _ = run.truth.arrays()
+    t, p, q = truth_arrays(run.truth)
     t0 = run.release_time()
     keep = t >= t0 - 1e-9
     err = np.linalg.norm(p[keep] - np.array(goal), axis=1)
