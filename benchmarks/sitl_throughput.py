@@ -9,14 +9,14 @@ import sys
 import tempfile
 import time
 
-from sitl_plant.case import load_case
-from sitl_plant.closed_loop import simulate
-from sitl_plant.orchestrator import CONFIGS
+from ibvs_sitl.case import load_case
+from ibvs_sitl.closed_loop import simulate
+from ibvs_sitl.shipped import configs_dir
 
 
 def main() -> int:
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
-    case = load_case(CONFIGS / "cases" / "case1.toml")
+    case = load_case(configs_dir() / "cases" / "case1.toml")
     import dataclasses
 
     case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=seconds))
@@ -25,7 +25,7 @@ def main() -> int:
     rows = [("in-process", seconds / (time.perf_counter() - started))]
     for mode in ("rates", "torque"):
         with tempfile.TemporaryDirectory() as out:
-            proc = subprocess.run([sys.executable, "-m", "sitl_plant.ibvs_sitl", "run", "--json", "--no-progress",
+            proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "--json", "--no-progress",
                                    "--output-mode", mode, "--duration", str(seconds), "--out", out],
                                   capture_output=True, text=True, check=True)
         rows.append((f"sitl lockstep ({mode})", json.loads(proc.stdout)["real_time_factor"]))

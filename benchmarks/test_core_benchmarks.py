@@ -9,7 +9,7 @@ import pytest
 from companion.controller import VirtualSpringGains, virtual_spring_control
 from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
-from companion.rotations import gravity_direction, quat_from_euler
+from companion.frames import gravity_direction, quat_from_euler
 from sitl_plant.mixer import Mixer
 from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, step
 

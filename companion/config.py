@@ -16,8 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from companion import topics
 from companion.controller import VirtualSpringGains
+from companion.detection import DetectionConfig
+from companion.gravity import GravityConfig
+from companion.image_wire import ENCODINGS
 from companion.level import LevelSettings
+from companion.setpoints import OutputConfig
+from companion.supervisor import FailsafeConfig, StartupConfig
 from companion.tomlconfig import ConfigError, build, load_toml
 
 __all__ = [
@@ -52,16 +58,16 @@ class ZenohConfig:
     info_key: str = ""
 
     def __post_init__(self) -> None:
-        if self.encoding not in ("raw", "jpeg", "ros2"):
-            raise ValueError("encoding must be raw, jpeg or ros2")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}")
 
     @property
     def image(self) -> str:
-        return self.image_key or f"{self.namespace.strip('/')}/camera/image"
+        return self.image_key or topics.camera_image(self.namespace)
 
     @property
     def info(self) -> str:
-        return self.info_key or f"{self.namespace.strip('/')}/camera/info"
+        return self.info_key or topics.camera_info(self.namespace)
 
 
 @dataclass(frozen=True)
@@ -83,18 +89,6 @@ class CameraConfig:
             raise ValueError("source must be config or topic")
 
 
-@dataclass(frozen=True)
-class DetectionConfig:
-    """Blob detection: the landmark count a frame must show, grey threshold, blob area bounds (px)."""
-
-    point_count: int = 4
-    threshold: int = 170
-    min_area_px: int = 1
-    max_area_px: int = 20000
-
-    def __post_init__(self) -> None:
-        if self.point_count < 3:
-            raise ValueError("point_count must be >= 3")
 
 
 @dataclass(frozen=True)
@@ -107,68 +101,28 @@ class TargetConfig:
     file: str = ""
 
 
-@dataclass(frozen=True)
-class OutputConfig:
-    """``rates`` (SET_ATTITUDE_TARGET body rates + thrust) or ``torque`` (SET_ACTUATOR_CONTROL_TARGET).
-
-    Normalization must match the flight controller: thrust 1.0 = ``thrust_max_n`` (N), actuator
-    control 1.0 = ``torque_max_nm`` (N m, FRD roll/pitch/yaw), and its rate loop
-    ``tau = rate_gain_nm_s (rate_sp - gyro)`` (N m per rad/s); sitl-plant's FC_* parameters.
-    """
-
-    mode: Literal["rates", "torque"] = "rates"
-    thrust_max_n: float = 24.0
-    torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
-    rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
-
-    def __post_init__(self) -> None:
-        if self.mode not in ("rates", "torque"):
-            raise ValueError("mode must be rates or torque")
-        if not self.thrust_max_n > 0 or min(self.torque_max_nm) <= 0 or min(self.rate_gain_nm_s) <= 0:
-            raise ValueError("thrust_max_n, torque_max_nm and rate_gain_nm_s must be > 0")
 
 
-@dataclass(frozen=True)
-class GravityConfig:
-    """Gravity direction from the FCU ``attitude`` or a ``complementary`` filter (gyro + accelerometer)."""
-
-    source: Literal["attitude", "complementary"] = "attitude"
-    accel_gain_1_s: float = 0.5
-
-    def __post_init__(self) -> None:
-        if self.source not in ("attitude", "complementary"):
-            raise ValueError("source must be attitude or complementary")
 
 
-@dataclass(frozen=True)
-class StartupConfig:
-    """Stream this long (s) before asking for OFFBOARD; arm after it is granted if ``arm``."""
-
-    stream_before_offboard_s: float = 1.2
-    arm: bool = True
-    retry_s: float = 0.5
 
 
-@dataclass(frozen=True)
-class FailsafeConfig:
-    """Feature age (s) for hold-level and for stop + LAND; FCU heartbeat timeout (s, wall)."""
-
-    stale_hold_s: float = 0.2
-    stale_land_s: float = 2.0
-    fcu_timeout_s: float = 3.0
-
-    def __post_init__(self) -> None:
-        if not 0 < self.stale_hold_s < self.stale_land_s or not self.fcu_timeout_s > 0:
-            raise ValueError("need 0 < stale_hold_s < stale_land_s and fcu_timeout_s > 0")
 
 
 @dataclass(frozen=True)
 class ClockConfig:
     """``lockstep = true``: before answering a step, wait up to ``frame_wait_s`` (wall) for the frame
-    its CAMERA_TRIGGER announced, so a lockstep SITL run is deterministic."""
+    its CAMERA_TRIGGER announced, so a lockstep SITL run is deterministic. ``frame_stamps``: the
+    camera stamps frames in the flight controller's clock (``fcu``, as sitl-plant does: the feature
+    age is IMU time - exposure) or in another clock (``receipt``: age from when the step saw it)."""
 
     lockstep: bool = False
     frame_wait_s: float = 0.5
+    frame_stamps: Literal["fcu", "receipt"] = "fcu"
+
+    def __post_init__(self) -> None:
+        if self.frame_stamps not in ("fcu", "receipt"):
+            raise ValueError("frame_stamps must be fcu or receipt")
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["BlobDetector"]
+__all__ = ["DetectionConfig", "BlobDetector"]
 
 
 @dataclass(frozen=True)
@@ -59,3 +59,19 @@ class BlobDetector:
         pts = np.array(out, dtype=float).reshape(-1, 2)
         return pts[np.argsort(pts[:, 0])]
 
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    """Blob detection: the landmark count a frame must show, grey threshold, blob area bounds (px)."""
+
+    point_count: int = 4
+    threshold: int = 170
+    min_area_px: int = 1
+    max_area_px: int = 20000
+
+    def __post_init__(self) -> None:
+        if self.point_count < 3:
+            raise ValueError("point_count must be >= 3")
+
+    def detector(self) -> BlobDetector:
+        return BlobDetector(self.threshold, self.min_area_px, self.max_area_px)

@@ -12,12 +12,26 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from companion.rotations import gravity_direction
+from companion.frames import gravity_direction
 
-__all__ = ["gravity_from_attitude", "ComplementaryGravity"]
+__all__ = ["GravityConfig", "gravity_from_attitude", "ComplementaryGravity"]
+
+
+@dataclass(frozen=True)
+class GravityConfig:
+    """Gravity direction from the FCU ``attitude`` or a ``complementary`` filter (gyro + accelerometer)."""
+
+    source: Literal["attitude", "complementary"] = "attitude"
+    accel_gain_1_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.source not in ("attitude", "complementary"):
+            raise ValueError("source must be attitude or complementary")
 
 
 def gravity_from_attitude(quat_enu_flu: np.ndarray) -> np.ndarray:

@@ -20,12 +20,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.rotations import skew
+from companion.frames import CAMERA_FROM_BODY, skew
 
-__all__ = ["CAMERA_FROM_BODY", "camera_twist_transform", "body_jacobian"]
-
-CAMERA_FROM_BODY = np.diag([1.0, -1.0, -1.0])
-"""``cR_r``: rotation from body FLU to the downward camera frame."""
+__all__ = ["camera_twist_transform", "body_jacobian"]
 
 
 def camera_twist_transform(

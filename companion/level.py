@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.jacobian import CAMERA_FROM_BODY, body_jacobian
+from companion.frames import CAMERA_FROM_BODY
+from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
 
 __all__ = ["LevelSettings", "leveling_rotation", "gravity_aligned_points", "level_jacobian", "level_features",

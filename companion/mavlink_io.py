@@ -21,9 +21,17 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT"]
+__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "PX4_OFFBOARD_MAIN_MODE", "px4_custom_mode"]
 
 MAVLINK_DIALECT = "common"
+PX4_OFFBOARD_MAIN_MODE = 6
+"""PX4's custom main mode of OFFBOARD (DO_SET_MODE param2, HEARTBEAT custom_mode bits 16-23)."""
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT.custom_mode of a PX4 (main, sub) mode: ``main << 16 | sub << 24``."""
+    return (main << 16) | (sub << 24)
+
 _UDP_BUFFER_BYTES = 4 << 20
 
 

@@ -15,7 +15,7 @@ with ``a = mu20 + mu02`` and ``mu_ij`` centred moment *sums* (not averages).
 that it equals the depth (m) of a plane parallel to the image plane.
 
 Deviations from the printed paper (checked by finite differences, see
-``tests/test_moments.py`` and ``shared/design/ibvs-notes.md`` section 2):
+``tests/companion/test_moments.py``, which also checks a worked reference example):
 
 * ``alpha_wx`` / ``alpha_wy`` use beta = 2, gamma = 1 (point sums). The paper's
   beta = 4, gamma = 2 are the dense-region values and are twice too large here.

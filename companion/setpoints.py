@@ -11,13 +11,35 @@ pitch, yaw torque / ``torque_max_nm`` (FRD) and thrust, each in [-1, 1] / [0, 1]
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from companion.config import OutputConfig
+from companion.frames import flu_to_frd
 
-__all__ = ["RateCommand", "TorqueCommand", "SetpointMapper"]
+__all__ = ["OutputConfig", "RateCommand", "TorqueCommand", "SetpointMapper"]
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    """``rates`` (SET_ATTITUDE_TARGET body rates + thrust) or ``torque`` (SET_ACTUATOR_CONTROL_TARGET).
+
+    Normalization must match the flight controller: thrust 1.0 = ``thrust_max_n`` (N), actuator
+    control 1.0 = ``torque_max_nm`` (N m, FRD roll/pitch/yaw), and its rate loop
+    ``tau = rate_gain_nm_s (rate_sp - gyro)`` (N m per rad/s); sitl-plant's FC_* parameters.
+    """
+
+    mode: Literal["rates", "torque"] = "rates"
+    thrust_max_n: float = 24.0
+    torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
+    rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("rates", "torque"):
+            raise ValueError("mode must be rates or torque")
+        if not self.thrust_max_n > 0 or min(self.torque_max_nm) <= 0 or min(self.rate_gain_nm_s) <= 0:
+            raise ValueError("thrust_max_n, torque_max_nm and rate_gain_nm_s must be > 0")
 
 
 @dataclass(frozen=True)
@@ -43,7 +65,6 @@ class SetpointMapper:
     config: OutputConfig
     thrust_saturations: int = 0
     torque_saturations: int = 0
-    _flip: np.ndarray = field(default_factory=lambda: np.array([1.0, -1.0, -1.0]), repr=False)
 
     def _thrust(self, thrust_n: float) -> float:
         value = thrust_n / self.config.thrust_max_n
@@ -56,8 +77,8 @@ class SetpointMapper:
         thrust = self._thrust(thrust_n)
         if self.config.mode == "rates":
             rates_flu = gyro_flu_rad_s + torque_flu_nm / np.asarray(self.config.rate_gain_nm_s)
-            return RateCommand(self._flip * rates_flu, thrust)
-        torque = self._flip * torque_flu_nm / np.asarray(self.config.torque_max_nm)
+            return RateCommand(flu_to_frd(rates_flu), thrust)
+        torque = flu_to_frd(torque_flu_nm) / np.asarray(self.config.torque_max_nm)
         if np.any(np.abs(torque) > 1.0):
             self.torque_saturations += 1
             torque = np.clip(torque, -1.0, 1.0)

@@ -19,9 +19,29 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
-from companion.config import FailsafeConfig, StartupConfig
+__all__ = ["StartupConfig", "FailsafeConfig", "State", "Decision", "Supervisor"]
 
-__all__ = ["State", "Decision", "Supervisor"]
+
+@dataclass(frozen=True)
+class StartupConfig:
+    """Stream this long (s) before asking for OFFBOARD; arm after it is granted if ``arm``."""
+
+    stream_before_offboard_s: float = 1.2
+    arm: bool = True
+    retry_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """Feature age (s) for hold-level and for stop + LAND; FCU heartbeat timeout (s, wall)."""
+
+    stale_hold_s: float = 0.2
+    stale_land_s: float = 2.0
+    fcu_timeout_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.stale_hold_s < self.stale_land_s or not self.fcu_timeout_s > 0:
+            raise ValueError("need 0 < stale_hold_s < stale_land_s and fcu_timeout_s > 0")
 
 
 class State(Enum):

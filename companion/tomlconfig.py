@@ -3,6 +3,8 @@
 Unknown keys and wrongly typed values are errors (:class:`ConfigError`, a
 ValueError) that name the section and the key; missing keys take the
 dataclass default. Lists become tuples; integers are accepted for floats.
+:func:`to_toml` writes a config of such tables back (with ``tomli_w``), so a
+program can hand another one complete config file.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-__all__ = ["ConfigError", "load_toml", "build"]
+import tomli_w
+
+__all__ = ["ConfigError", "load_toml", "load_toml_with_base", "build", "to_toml"]
 
 T = TypeVar("T")
 
@@ -32,6 +36,31 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"config file not found: {path}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
+    for section, table in override.items():
+        if isinstance(table, dict) and isinstance(out.get(section), dict):
+            out[section].update(table)
+        else:
+            out[section] = table
+    return out
+
+
+def load_toml_with_base(path: str | Path, section: str, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Parse a TOML file that may start from another: ``[section] base = "other.toml"`` (relative to
+    the file) is loaded first and overridden key by key; bases may chain, a cycle is an error."""
+    path = Path(path).resolve()
+    if path in _seen:
+        raise ConfigError(f"{path}: base files form a cycle")
+    data = load_toml(path)
+    base = data.get(section, {}).get("base", "") if isinstance(data.get(section), dict) else ""
+    if not base:
+        return data
+    merged = _merge(load_toml_with_base(path.parent / base, section, _seen + (path,)), data)
+    merged[section].pop("base", None)
+    return merged
 
 
 def _coerce(value: Any, hint: Any, where: str) -> Any:
@@ -84,3 +113,11 @@ def build(cls: type[T], table: dict[str, Any] | None, section: str) -> T:
         return cls(**kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"[{section}] {exc}") from exc
+
+
+def to_toml(config: Any, header: str = "") -> str:
+    """A config dataclass whose fields are table dataclasses, as TOML text (None tables left out)."""
+    tables = {f.name: dataclasses.asdict(getattr(config, f.name)) for f in dataclasses.fields(config)
+              if dataclasses.is_dataclass(getattr(config, f.name))}
+    comment = "".join(f"# {line}\n" for line in header.splitlines())
+    return comment + tomli_w.dumps(tables)

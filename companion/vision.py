@@ -1,8 +1,10 @@
-"""From a camera frame to the features the controller uses: detect, undistort, moments, Jacobian.
+"""From a camera frame to the landmark points the controller uses: detect, count, undistort.
 
 Pure apart from OpenCV calls on arrays. A frame is *rejected* (with a reason)
-when it shows a landmark count other than the configured one, or a
-degenerate point set; nothing from it reaches the controller.
+when it shows a landmark count other than the configured one or non-finite
+points; nothing from it reaches the controller. The moments, features and
+Jacobian of the points are computed once per frame by the control step
+(:mod:`companion.control_step`), of the real or of the gravity-aligned camera.
 """
 
 from __future__ import annotations
@@ -13,10 +15,8 @@ import cv2
 import numpy as np
 
 from companion.detection import BlobDetector
-from companion.jacobian import body_jacobian
-from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 
-__all__ = ["Intrinsics", "FeatureMeasurement", "Rejected", "FeatureExtractor"]
+__all__ = ["Intrinsics", "PointMeasurement", "Rejected", "FeatureExtractor"]
 
 
 @dataclass(frozen=True)
@@ -40,11 +40,9 @@ class Intrinsics:
 
 
 @dataclass(frozen=True)
-class FeatureMeasurement:
-    """Features (4,), body Jacobian (4, 6), the normalized points (N, 2) and the frame's stamp (ns)."""
+class PointMeasurement:
+    """Undistorted normalized landmark points (N, 2) of one frame and its exposure stamp (ns)."""
 
-    s: np.ndarray
-    jacobian: np.ndarray
     points: np.ndarray
     stamp_ns: int
 
@@ -58,28 +56,19 @@ class Rejected:
 
 
 class FeatureExtractor:
-    """Frame -> :class:`FeatureMeasurement` or :class:`Rejected`."""
+    """Frame -> :class:`PointMeasurement` or :class:`Rejected`."""
 
-    def __init__(self, intrinsics: Intrinsics, detector: BlobDetector, point_count: int, z_star_m: float,
-                 a_star: float, camera_offset_flu_m: np.ndarray = np.zeros(3)):
+    def __init__(self, intrinsics: Intrinsics, detector: BlobDetector, point_count: int):
         self.intrinsics = intrinsics
         self.detector = detector
         self.point_count = point_count
-        self.z_star_m, self.a_star = z_star_m, a_star
-        self.offset = np.asarray(camera_offset_flu_m, dtype=float)
 
-    def measure(self, image: np.ndarray, stamp_ns: int) -> FeatureMeasurement | Rejected:
+    def measure(self, image: np.ndarray, stamp_ns: int) -> PointMeasurement | Rejected:
         pixels = self.detector.detect(image)
         if len(pixels) != self.point_count:
             kind = "missing" if len(pixels) < self.point_count else "extra"
             return Rejected(f"{kind} landmark: {len(pixels)} blobs, expected {self.point_count}", stamp_ns)
         points = self.intrinsics.normalize(pixels)
-        try:
-            m = Moments.from_points(points)
-        except DegeneratePointSet as exc:
-            return Rejected(str(exc), stamp_ns)
-        s = features_from_moments(m, self.z_star_m, self.a_star)
-        P = body_jacobian(interaction_from_moments(m, self.z_star_m, self.a_star), self.offset)
-        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
-            return Rejected("non-finite features", stamp_ns)
-        return FeatureMeasurement(s, P, points, stamp_ns)
+        if not np.all(np.isfinite(points)):
+            return Rejected("non-finite points", stamp_ns)
+        return PointMeasurement(points, stamp_ns)

@@ -1,1 +1,1 @@
-"""SITL plant: quadrotor dynamics, sensors and the in-process closed loop."""
+"""SITL plant: a simulated quadrotor that speaks MAVLink like a flight controller, its camera on Zenoh."""

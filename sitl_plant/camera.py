@@ -14,8 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.jacobian import CAMERA_FROM_BODY
-from companion.rotations import quat_to_matrix
+from companion.frames import CAMERA_FROM_BODY, quat_to_matrix
 
 __all__ = ["PinholeCamera"]
 

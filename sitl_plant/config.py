@@ -1,11 +1,14 @@
 """``sitl-plant`` configuration (``configs/plant.toml``), strictly loaded.
 
-Tables: the physical world as in a case file (``[vehicle]``, ``[rotors]``,
-``[camera]``, ``[sensing]``, ``[landmarks]``), plus ``[imu]``,
+Tables: the physical world (:mod:`sitl_plant.world`: ``[vehicle]``,
+``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, an optional
+``[start]`` pose and ``[scenario]`` name and seed), plus ``[imu]``,
 ``[telemetry]``, ``[flight_controller]``, ``[clock]``, ``[render]``,
-``[ground]``, ``[zenoh]`` and ``[mavlink]``. A case file given with ``--case``
-replaces the physical tables and sets the start pose; without one the vehicle
-stands disarmed on the ground below Point A.
+``[frames]``, ``[ground]``, ``[zenoh]`` and ``[mavlink]``. A case file given
+with ``--case`` replaces the world tables (its ``[goal]``, ``[controller]``,
+``[level]`` and ``[timing]`` are the companion's and the harness's, and are
+not read here). With a start pose the vehicle is held there until it is armed
+in OFFBOARD; without one it stands disarmed on the ground below Point A.
 """
 
 from __future__ import annotations
@@ -15,13 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from companion.tomlconfig import ConfigError, build, load_toml
+from companion.image_wire import ENCODINGS
+from companion.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
-from sitl_plant.case import Landmarks, Pose, Rotors, Sensing, load_case
 from sitl_plant.flight_controller import FcParams
 from sitl_plant.imu import ImuNoise
 from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
+from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
 __all__ = ["Telemetry", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config"]
 
@@ -66,8 +70,8 @@ class FrameOutput:
     jpeg_quality: int = 95
 
     def __post_init__(self) -> None:
-        if self.encoding not in ("raw", "jpeg", "ros2"):
-            raise ValueError("encoding must be raw, jpeg or ros2")
+        if self.encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}")
 
 
 @dataclass(frozen=True)
@@ -98,10 +102,10 @@ class MavlinkSettings:
 @dataclass(frozen=True)
 class PlantConfig:
     vehicle: RigidBodyParams = field(default_factory=RigidBodyParams)
-    rotors: Rotors = field(default_factory=lambda: Rotors(min_thrust_n=0.0, max_thrust_n=6.0))
+    rotors: Rotors = field(default_factory=lambda: World().rotors)
     camera: PinholeCamera = field(default_factory=PinholeCamera)
     sensing: Sensing = field(default_factory=Sensing)
-    landmarks: Landmarks = field(default_factory=lambda: Landmarks(((0.24, 0.03, 0.0), (0.05, 0.12, 0.0), (-0.22, 0.04, 0.0), (-0.06, -0.12, 0.0))))
+    landmarks: Landmarks = field(default_factory=lambda: World().landmarks)
     imu: ImuNoise = field(default_factory=ImuNoise)
     telemetry: Telemetry = field(default_factory=Telemetry)
     flight_controller: FcParams = field(default_factory=FcParams)
@@ -112,20 +116,23 @@ class PlantConfig:
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     mavlink: MavlinkSettings = field(default_factory=MavlinkSettings)
     start: Pose | None = None
-    seed: int = 0
-    case_name: str = ""
+    scenario: Scenario = field(default_factory=Scenario)
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.seed
 
 
 _TABLES = {
-    "vehicle": RigidBodyParams, "rotors": Rotors, "camera": PinholeCamera, "sensing": Sensing,
-    "landmarks": Landmarks, "imu": ImuNoise, "telemetry": Telemetry, "flight_controller": FcParams,
+    **WORLD_TABLES, "scenario": Scenario, "imu": ImuNoise, "telemetry": Telemetry, "flight_controller": FcParams,
     "clock": Clock, "render": RenderSettings, "frames": FrameOutput, "ground": Ground, "zenoh": ZenohSettings,
     "mavlink": MavlinkSettings,
 }
 
 
 def load_plant_config(path: str | Path | None, case_path: str | Path | None = None) -> PlantConfig:
-    """Load ``path`` (None: all defaults) and optionally a case for the world and start pose."""
+    """Load ``path`` (None: all defaults); a case file's world tables and ``[case]`` name and seed
+    replace the file's. Raises :class:`ConfigError` naming the bad table or key."""
     data = load_toml(path) if path else {}
     unknown = sorted(set(data) - set(_TABLES))
     if unknown:
@@ -133,10 +140,9 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
     values = {name: build(cls, data[name], name) for name, cls in _TABLES.items() if name in data}
     config = PlantConfig(**values)
     if case_path:
-        case = load_case(case_path)
-        config = dataclasses.replace(
-            config, vehicle=case.vehicle, rotors=case.rotors, camera=case.camera, sensing=case.sensing,
-            landmarks=case.landmarks, start=case.start, seed=case.info.seed, case_name=case.info.name,
-        )
+        case = load_toml_with_base(case_path, "case")
+        world, scenario = World.from_case(case), World.scenario_of_case(case)
+        config = dataclasses.replace(config, vehicle=world.vehicle, rotors=world.rotors, camera=world.camera,
+                                     sensing=world.sensing, landmarks=world.landmarks, start=world.start, scenario=scenario)
     fc = dataclasses.replace(config.flight_controller, mass_kg=config.vehicle.mass_kg, gravity_m_s2=config.vehicle.gravity_m_s2)
     return dataclasses.replace(config, flight_controller=fc)

@@ -18,7 +18,8 @@ Actuation models, so a companion can invert them exactly:
 * attitude + thrust: ``rate_sp = attitude_gain * e`` (1/s) with ``e`` the
   rotation vector from the attitude to the setpoint (body), then the rate loop;
 * direct torque (SET_ACTUATOR_CONTROL_TARGET group 0): ``tau = u * torque_max_nm``
-  per FRD axis, ``u`` in [-1, 1].
+  per axis (FLU; ``torque_max_nm`` holds the roll, pitch, yaw magnitudes), ``u``
+  in [-1, 1].
 
 Offboard rules (PX4's): OFFBOARD is refused unless setpoints have streamed
 at more than ``offboard_min_rate_hz`` for at least ``offboard_min_stream_s``;
@@ -35,7 +36,7 @@ from enum import Enum
 
 import numpy as np
 
-from companion.rotations import quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
+from companion.frames import quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
 
 __all__ = [
     "Mode",
@@ -95,9 +96,9 @@ class AttitudeSetpoint:
 
 @dataclass(frozen=True)
 class TorqueSetpoint:
-    """Normalized torque [-1, 1] about FRD axes (roll, pitch, yaw) and normalized thrust [0, 1]."""
+    """Normalized torque [-1, 1] about the body FLU axes (roll, pitch, yaw) and normalized thrust [0, 1]."""
 
-    torque_frd_norm: np.ndarray
+    torque_flu_norm: np.ndarray
     thrust_norm: float
 
 
@@ -224,8 +225,7 @@ class FlightController:
             return thrust, self.rate_loop(sp.rates_flu_rad_s, gyro_flu)
         if isinstance(sp, AttitudeSetpoint):
             return thrust, self.rate_loop(self.attitude_loop(quat, sp.quat_enu_flu), gyro_flu)
-        u = np.clip(sp.torque_frd_norm, -1.0, 1.0) * np.asarray(p.torque_max_nm)
-        return thrust, np.array([u[0], -u[1], -u[2]])
+        return thrust, np.clip(sp.torque_flu_norm, -1.0, 1.0) * np.asarray(p.torque_max_nm)
 
     def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, np.ndarray]:
         p = self.params

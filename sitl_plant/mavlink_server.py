@@ -25,13 +25,13 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion.mavlink_frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
-from companion.mavlink_io import mavutil, open_link
+from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
+from companion.logs import OnceLog
+from companion.mavlink_io import mavutil, open_link, px4_custom_mode
 from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant
 
@@ -80,7 +80,7 @@ class MavlinkServer:
             raise ValueError("at least one --mavlink URL is needed")
         self.plant = plant
         self.links = [open_link(u, 1, mav.MAV_COMP_ID_AUTOPILOT1, signing_key) for u in urls]
-        self.rejected = Counter()
+        self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
         c = plant.config.telemetry
@@ -118,7 +118,7 @@ class MavlinkServer:
         main, sub = PX4_MAIN_MODE[fc.mode]
         base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if fc.armed else 0)
         state = mav.MAV_STATE_CRITICAL if fc.mode == Mode.AUTO_LAND and fc.failsafe_count else mav.MAV_STATE_ACTIVE if fc.armed else mav.MAV_STATE_STANDBY
-        self._send("heartbeat_send", mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, (main << 16) | (sub << 24), state)
+        self._send("heartbeat_send", mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, px4_custom_mode(main, sub), state)
 
     def camera_trigger(self, stamp_us: int, seq: int) -> None:
         self._send("camera_trigger_send", stamp_us, seq)
@@ -132,7 +132,7 @@ class MavlinkServer:
             self._send("timesync_send", 0, p.time_us * 1000)
         if k % self._every["status"] == 0:
             sensors = mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            errors = min(sum(self.rejected.values()), 65535)
+            errors = min(self.rejected.total(), 65535)
             self._send("sys_status_send", sensors, sensors, sensors, 0, 16800, -1, -1, 0, errors, 0, 0, 0, 0)
         if k % self._every["imu"] == 0:
             s, imu = p.state, p.imu_sample
@@ -163,13 +163,13 @@ class MavlinkServer:
                     break
                 count += 1
                 self._handle(link, msg)
-        self.send_statustexts()
+                # what handling this message said goes out before the next message is read, so the
+                # order of ACKs and STATUSTEXTs on the wire never depends on how fast a peer answers
+                self.send_statustexts()
         return count
 
     def _reject(self, reason: str) -> None:
-        if reason not in self.rejected:
-            log.warning("rejected input: %s (counted; logged once)", reason)
-        self.rejected[reason] += 1
+        self.rejected(reason.split(":")[0].replace(" ", "_"), reason, "rejected_input")
 
     def _handle(self, link, msg) -> None:
         kind = msg.get_type()
@@ -215,7 +215,7 @@ class MavlinkServer:
         if not np.all(np.isfinite(controls)):
             self._reject("non-finite SET_ACTUATOR_CONTROL_TARGET")
             return
-        sp = TorqueSetpoint(controls[:3], float(controls[3]))
+        sp = TorqueSetpoint(frd_to_flu(controls[:3]), float(controls[3]))
         self._accept_setpoint(sp, stamp_step=msg.time_usec / (self.plant.step_s * 1e6))
 
     def _accept_setpoint(self, sp, stamp_step: float) -> None:

@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 
 from companion.image_wire import Frame
-from companion.rotations import gravity_direction
+from companion.frames import gravity_direction
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_controller import FlightController, Mode
 from sitl_plant.ground import ground_contact

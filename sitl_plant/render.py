@@ -20,8 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.jacobian import CAMERA_FROM_BODY
-from companion.rotations import quat_to_matrix
+from companion.frames import CAMERA_FROM_BODY, quat_to_matrix
 from sitl_plant.camera import PinholeCamera
 
 __all__ = ["RenderSettings", "Renderer"]
@@ -46,12 +45,12 @@ class RenderSettings:
     def __post_init__(self) -> None:
         if not self.landmark_radius_m > 0 or self.supersample < 1 or self.pixel_noise < 0 or self.point_noise_px < 0:
             raise ValueError("landmark_radius_m > 0, supersample >= 1, pixel_noise >= 0, point_noise_px >= 0")
+        if not 0 <= self.ground_grey_min < self.ground_grey_max < self.landmark_grey <= 255:
+            raise ValueError("need 0 <= ground_grey_min < ground_grey_max < landmark_grey <= 255")
 
     @property
     def noisy(self) -> bool:
         return self.pixel_noise > 0 or self.point_noise_px > 0
-        if not 0 <= self.ground_grey_min < self.ground_grey_max < self.landmark_grey <= 255:
-            raise ValueError("need 0 <= ground_grey_min < ground_grey_max < landmark_grey <= 255")
 
 
 class Renderer:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.rotations import quat_integrate, quat_to_matrix
+from companion.frames import quat_integrate, quat_to_matrix
 
 __all__ = ["RigidBodyParams", "RigidBodyState", "step", "specific_force", "energy"]
 

@@ -36,6 +36,8 @@ from contextlib import ExitStack
 
 import zenoh
 
+from companion import __version__, topics
+from companion.logs import LOG_LEVELS, configure_logging
 from companion.image_wire import CameraInfo, encode_frame
 from companion.mavlink_io import load_signing_key
 from companion.tomlconfig import ConfigError
@@ -59,10 +61,11 @@ class CameraPublisher:
         self.encoding = config.frames.encoding
         self.jpeg_quality = config.frames.jpeg_quality
         mime = {"raw": "application/octet-stream", "jpeg": "application/octet-stream", "ros2": "application/cdr"}[self.encoding]
-        self.image = session.declare_publisher(f"{ns}/camera/image", encoding=zenoh.Encoding(mime))
-        self.info = session.declare_publisher(f"{ns}/camera/info", encoding=zenoh.Encoding("application/json"))
-        self.truth = session.declare_publisher(f"{ns}/truth/pose", encoding=zenoh.Encoding("application/json"))
-        self.events = session.declare_publisher(f"{ns}/plant/events", encoding=zenoh.Encoding("application/json"))
+        json_encoding = zenoh.Encoding("application/json")
+        self.image = session.declare_publisher(topics.camera_image(ns), encoding=zenoh.Encoding(mime))
+        self.info = session.declare_publisher(topics.camera_info(ns), encoding=json_encoding)
+        self.truth = session.declare_publisher(topics.truth_pose(ns), encoding=json_encoding)
+        self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)
         cam = config.camera
         self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
 
@@ -185,7 +188,7 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
             pacer = RealtimePacer(server, plant.step_s, stop)
         log.info("sitl-plant up: clock=%s mavlink=%s zenoh=%s listen=%s connect=%s case=%s",
                  config.clock.mode, ",".join(config.mavlink.urls), config.zenoh.namespace,
-                 ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.case_name or "none")
+                 ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
         while not stop.requested and (duration_s is None or plant.time_s < duration_s):
             frame = plant.render() if plant.frame_due() else None
 
@@ -204,12 +207,13 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
             plant.advance()
         server.send_statustexts()
         log.info("sitl-plant stopping at t=%.3f s: setpoints=%d rejected=%s touchdowns=%s",
-                 plant.time_s, plant.fc.setpoints_received, dict(server.rejected), plant.touchdown_speeds_m_s)
+                 plant.time_s, plant.fc.setpoints_received, dict(server.rejected.counts), plant.touchdown_speeds_m_s)
     return 0
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sitl-plant", description="Quadrotor plant speaking MAVLink, camera on Zenoh.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--config", help="plant TOML (default: built-in defaults)")
     parser.add_argument("--case", help="case TOML: world and start pose (default: on the ground below Point A)")
     parser.add_argument("--mavlink", action="append", metavar="URL", help="pymavlink URL, repeatable (udpin:, udpout:, tcpin:, ...)")
@@ -221,7 +225,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--frame-encoding", choices=["raw", "jpeg", "ros2"])
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--duration", type=float, help="stop after this much sim time (s)")
-    parser.add_argument("--log-level", default="INFO")
+    parser.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
     return parser
 
 
@@ -251,8 +255,7 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    configure_logging(args.log_level)
     try:
         config = _apply_flags(load_plant_config(args.config, args.case), args)
         if config.mavlink.signing_key_file:

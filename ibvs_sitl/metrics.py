@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from sitl_plant.closed_loop import Trajectory
+from ibvs_sitl.trajectory import Trajectory
 
 __all__ = ["POSITION_TOLERANCE_M", "YAW_TOLERANCE_RAD", "convergence_time", "residual_p2p", "summarize"]
 

@@ -11,7 +11,6 @@ relative to the file) loads that case first and overrides it key by key.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,12 +19,12 @@ import numpy as np
 from companion.controller import VirtualSpringGains
 from companion.level import LevelSettings
 from companion.moments import Moments, features_from_moments
-from companion.rotations import quat_from_euler
-from companion.tomlconfig import ConfigError, build, load_toml
+from companion.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
+from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
 
-__all__ = ["CaseInfo", "Pose", "Rotors", "Sensing", "Landmarks", "Timing", "Case", "load_case", "DesiredFeatures"]
+__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures"]
 
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "controller", "level", "timing")
 
@@ -41,66 +40,24 @@ class CaseInfo:
     base: str = ""
 
 
-@dataclass(frozen=True)
-class Pose:
-    """Position (m, world z-up) and yaw (rad, about world z) of a level vehicle."""
-
-    position_m: tuple[float, float, float] = (0.0, 0.0, 0.5)
-    yaw_rad: float = 0.0
-
-    @property
-    def quat(self) -> np.ndarray:
-        return quat_from_euler(0.0, 0.0, self.yaw_rad)
 
 
-@dataclass(frozen=True)
-class Rotors:
-    """Eq. 65 geometry (m) and per-rotor thrust range (N); ``inf`` bounds = no saturation."""
-
-    arm_m: float = 0.30
-    torque_ratio_m: float = 0.0158
-    min_thrust_n: float = -math.inf
-    max_thrust_n: float = math.inf
 
 
-@dataclass(frozen=True)
-class Sensing:
-    """Image period (s) and pixel noise s.d. (px) of the landmark measurements."""
-
-    image_period_s: float = 0.033
-    noise_px: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not self.image_period_s > 0 or self.noise_px < 0:
-            raise ValueError("image_period_s must be > 0 and noise_px >= 0")
 
 
-@dataclass(frozen=True)
-class Landmarks:
-    """Landmark positions on the ground (m, world), at least 3, not isotropic."""
-
-    points_m: tuple[tuple[float, float, float], ...] = ()
-
-    def __post_init__(self) -> None:
-        if len(self.points_m) < 3:
-            raise ValueError("need at least 3 landmarks")
-
-    @property
-    def array(self) -> np.ndarray:
-        return np.array(self.points_m, dtype=float)
 
 
 @dataclass(frozen=True)
 class Timing:
-    """Control period (s), physics sub-steps per control period, telemetry decimation."""
+    """Control and physics period (s, whole ms: the plant's step), telemetry decimation (steps)."""
 
     control_period_s: float = 0.001
-    physics_substeps: int = 1
     record_every: int = 10
 
     def __post_init__(self) -> None:
-        if not self.control_period_s > 0 or self.physics_substeps < 1 or self.record_every < 1:
-            raise ValueError("control_period_s > 0, physics_substeps >= 1, record_every >= 1")
+        if not self.control_period_s > 0 or self.record_every < 1:
+            raise ValueError("control_period_s > 0, record_every >= 1")
 
 
 @dataclass(frozen=True)
@@ -147,15 +104,16 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         raise ConfigError(f"{source}: unknown section(s) {unknown}; allowed: {list(_SECTIONS)}")
     if "controller" not in data or "mass_kg" not in data["controller"]:
         raise ConfigError(f"{source}: [controller] mass_kg is required")
+    world = World.from_case(data)
     return Case(
         info=build(CaseInfo, data.get("case"), "case"),
-        start=build(Pose, data.get("start"), "start"),
+        start=world.start,
         goal=build(Pose, data.get("goal"), "goal"),
-        vehicle=build(RigidBodyParams, data.get("vehicle"), "vehicle"),
-        rotors=build(Rotors, data.get("rotors"), "rotors"),
-        camera=build(PinholeCamera, data.get("camera"), "camera"),
-        sensing=build(Sensing, data.get("sensing"), "sensing"),
-        landmarks=build(Landmarks, data.get("landmarks"), "landmarks"),
+        vehicle=world.vehicle,
+        rotors=world.rotors,
+        camera=world.camera,
+        sensing=world.sensing,
+        landmarks=world.landmarks,
         controller=build(VirtualSpringGains, data.get("controller"), "controller"),
         timing=build(Timing, data.get("timing"), "timing"),
         level=build(LevelSettings, data.get("level"), "level"),
@@ -163,29 +121,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
     )
 
 
-def _merge(base: dict, override: dict) -> dict:
-    out = {k: dict(v) if isinstance(v, dict) else v for k, v in base.items()}
-    for section, table in override.items():
-        if isinstance(table, dict) and isinstance(out.get(section), dict):
-            out[section].update(table)
-        else:
-            out[section] = table
-    return out
-
-
-def _load_with_bases(path: Path, seen: tuple[Path, ...] = ()) -> dict:
-    path = path.resolve()
-    if path in seen:
-        raise ConfigError(f"{path}: base cases form a cycle")
-    data = load_toml(path)
-    base = data.get("case", {}).get("base", "")
-    if not base:
-        return data
-    merged = _merge(_load_with_bases(path.parent / base, seen + (path,)), data)
-    merged["case"].pop("base", None)
-    return merged
-
 
 def load_case(path: str | Path) -> Case:
     """Load and validate a case file (following ``[case] base``)."""
-    return case_from_dict(_load_with_bases(Path(path)), str(path))
+    return case_from_dict(load_toml_with_base(path, "case"), str(path))

@@ -1,14 +1,17 @@
 """``ibvs-sitl``: closed-loop SITL runs of the paper's cases, and their reproduction report.
 
-``ibvs-sitl run [CASE]`` (default ``configs/cases/case1.toml``) starts
+``ibvs-sitl run [CASE]`` (a shipped case by name, e.g. ``case6``, or a case
+file; default ``case1``) starts
 ``sitl-plant`` and ``ibvs-companion`` as separate processes (lockstep, free
 loopback ports, Zenoh peer to peer or ``--zenoh-router``), shows progress on
 stderr (sim time, real-time factor), prints a summary table (``--json``: one
 JSON object on stdout) and writes ``runs/<case>-<mode>-<UTC time>/`` with
 ``telemetry.npz``, ``summary.json``, ``figure.png`` and both processes' logs.
 ``--in-process`` runs the same case in one process without I/O (fast; for
-sweeps). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes
-``docs/reproduction.md``.
+sweeps). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes a
+reproduction report (``<out>/reproduction.md``). ``ibvs-sitl cases`` lists the
+shipped cases; ``ibvs-sitl init DIR`` copies every shipped config into DIR to
+edit.
 
 Exit codes: 0 the run finished (converged or not: see the summary), 1 a child
 process failed (its exit code and last log lines are printed), 2 bad
@@ -27,15 +30,17 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from companion import __version__
 from companion.tomlconfig import ConfigError
-from sitl_plant.case import load_case
-from sitl_plant.closed_loop import simulate
-from sitl_plant.metrics import summarize
-from sitl_plant.orchestrator import CONFIGS, ChildFailed, SitlOptions, run_sitl, write_run_folder
+from ibvs_sitl.case import load_case
+from ibvs_sitl.closed_loop import simulate
+from ibvs_sitl.metrics import summarize
+from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
+from ibvs_sitl.shipped import case_names, configs_dir, copy_configs, resolve_case
 
 __all__ = ["main", "format_table"]
 
-DEFAULT_CASE = CONFIGS / "cases" / "case1.toml"
+DEFAULT_CASE = "case1"
 
 
 def format_table(summary: dict) -> str:
@@ -93,9 +98,10 @@ def _sitl(case_path: str, options: SitlOptions, out_root: Path, show: bool) -> t
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ibvs-sitl", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one case closed loop")
-    run.add_argument("case", nargs="?", default=str(DEFAULT_CASE), help="case file (default: Case 1)")
+    run.add_argument("case", nargs="?", default=DEFAULT_CASE, help="a shipped case's name (see 'cases') or a case file (default: case1)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
@@ -104,32 +110,57 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    batch = sub.add_parser("batch", help="run cases in parallel and write docs/reproduction.md")
-    batch.add_argument("cases", nargs="*", help="case files (default: the paper's Cases 1-7)")
+    batch = sub.add_parser("batch", help="run cases in parallel and write a reproduction report")
+    batch.add_argument("cases", nargs="*", help="case names or files (default: the paper's Cases 1-7 and case1-level)")
     batch.add_argument("--jobs", type=int, default=2)
-    batch.add_argument("--out", default="runs")
-    batch.add_argument("--report", default="docs/reproduction.md")
+    batch.add_argument("--out", default="runs", help="folder for the runs (default: runs/)")
+    batch.add_argument("--report", help="report file (default: <out>/reproduction.md)")
+    batch.add_argument("--duration", type=float, help="sim seconds per run (default: each case's)")
+    sub.add_parser("cases", help="list the shipped cases")
+    init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
+    init.add_argument("dir", help="folder to create")
     return parser
+
+
+def _list_cases() -> int:
+    for name in case_names():
+        case = load_case(configs_dir() / "cases" / f"{name}.toml")
+        print(f"{name:<13} {case.controller_mode:<6} {case.info.duration_s:>5.0f} s  {case.info.description}")
+    return 0
+
+
+def _init(dest: Path) -> int:
+    written = copy_configs(dest)
+    print(f"wrote {len(written)} files into {dest}/: edit them, then e.g. "
+          f"ibvs-sitl run {dest / 'cases' / 'case1.toml'}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.command == "batch":
-        from sitl_plant.batch import run_batch
-
-        return run_batch(args.cases, args.jobs, Path(args.out), Path(args.report))
-    if args.duration is not None and not args.duration > 0:
+    if getattr(args, "duration", None) is not None and not args.duration > 0:
         print("ibvs-sitl: --duration must be > 0", file=sys.stderr)
         return 2
-    show = not args.no_progress and not args.json
     try:
-        load_case(args.case)
+        if args.command == "cases":
+            return _list_cases()
+        if args.command == "init":
+            return _init(Path(args.dir))
+        if args.command == "batch":
+            from ibvs_sitl.batch import run_batch
+
+            out = Path(args.out)
+            report = Path(args.report) if args.report else out / "reproduction.md"
+            return run_batch([str(resolve_case(c)) for c in args.cases], args.jobs, out, report, args.duration)
+        show = not args.no_progress and not args.json
+        case_path = str(resolve_case(args.case))
+        load_case(case_path)
         if args.in_process:
-            summary, folder = _in_process(args.case, args.duration, Path(args.out), show)
+            summary, folder = _in_process(case_path, args.duration, Path(args.out), show)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router)
-            summary, folder = _sitl(args.case, options, Path(args.out), show)
+            summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)
         return 2
@@ -140,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         print("ibvs-sitl: interrupted; every child process was ended", file=sys.stderr)
         return 130
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps({**summary, "run_folder": str(folder.resolve())}))
     else:
         print(format_table(summary))
         print(f"\nwrote {folder}/")

@@ -18,6 +18,11 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
         return s.getsockname()[1]
 
 
+def _inherited_env() -> dict[str, str]:
+    """This process's environment without ``IBVS_*``: a child's config file is its whole configuration."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("IBVS_")}
+
+
 class ChildFailed(RuntimeError):
     """A child process exited before its work was over."""
 
@@ -33,7 +38,7 @@ class ChildProcess:
         self.name, self.args, self.log_path = name, args, Path(log_path)
         self._log = open(self.log_path, "wb")
         self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd,
-                                      env={**os.environ, **(env or {})}, start_new_session=True)
+                                      env={**_inherited_env(), **(env or {})}, start_new_session=True)
 
     def output(self) -> str:
         return self.log_path.read_text(errors="replace")

@@ -17,7 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sitl_plant.camera import PinholeCamera  # noqa: E402
-from sitl_plant.closed_loop import Trajectory  # noqa: E402
+from ibvs_sitl.trajectory import Trajectory  # noqa: E402
 
 __all__ = ["write_figure", "track_points"]
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl_plant.orchestrator import CONFIGS
+from ibvs_sitl.shipped import configs_dir
 
 __all__ = ["run_batch", "CLAIMS"]
 
@@ -37,14 +37,14 @@ CLAIMS = {
 }
 
 
-def _run_one(case: Path, out: Path) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "sitl_plant.ibvs_sitl", "run", str(case), "--json", "--no-progress",
-                           "--out", str(out)], capture_output=True, text=True)
+def _run_one(case: Path, out: Path, duration_s: float | None) -> dict:
+    extra = [] if duration_s is None else ["--duration", str(duration_s)]
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(case), "--json", "--no-progress",
+                           "--out", str(out), *extra], capture_output=True, text=True)
     if proc.returncode != 0:
         return {"case": case.stem, "error": proc.stderr.strip().splitlines()[-12:]}
     summary = json.loads(proc.stdout)
-    folder = max(out.glob(f"{summary['case']}-rates-*"), key=lambda p: p.stat().st_mtime)
-    return {**summary, "folder": str(folder)}
+    return {**summary, "folder": summary.pop("run_folder")}
 
 
 def _telemetry(result: dict) -> dict:
@@ -71,7 +71,7 @@ def _straightness(tel: dict) -> float:
     pts = tel["image_points"]
     if pts.ndim != 3 or len(pts) < 2:
         return math.nan
-    from sitl_plant.figure import track_points
+    from ibvs_sitl.figure import track_points
 
     pts = track_points(pts)
     worst = 0.0
@@ -190,7 +190,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         lines += ["", "## Level mode against the paper's (in process)", "",
                   "Beyond the paper (`docs/level-mode.md`): the paper's mode with its d1 = 10 kg/m against the level mode "
                   "at d1 = 10, 0.05 and 0 kg/m; 2 px point noise in Case 6. In-process runs of the same cores "
-                  "(`python -m sitl_plant.level_report`), rotors unlimited as in the cases.", "", comparison, "",
+                  "(`python -m ibvs_sitl.level_report`), rotors unlimited as in the cases.", "", comparison, "",
                   "### Rotor saturation: how far each mode reaches", "",
                   "Rotors limited to 0-6 N each (24 N, thrust-to-weight 2.7, as `configs/plant.toml`); start at the given "
                   "height, offset diagonally, yaw 0.2 pi, goal Point A; paper mode with d1 = 10 and K = 100, level mode "
@@ -206,12 +206,14 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
     report.write_text("\n".join(lines) + "\n" + notes)
 
 
-def run_batch(cases: list[str], jobs: int, out: Path, report: Path) -> int:
-    """Run ``cases`` (default: Cases 1-7) ``jobs`` at a time; write ``report``. Exit 0 if all ran."""
-    paths = [Path(c) for c in cases] or [*sorted((CONFIGS / "cases").glob("case[1-7].toml")), CONFIGS / "cases" / "case1-level.toml"]
+def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: float | None = None) -> int:
+    """Run ``cases`` (default: Cases 1-7 and case1-level) ``jobs`` at a time; write ``report``.
+    Exit 0 if all ran."""
+    shipped = configs_dir() / "cases"
+    paths = [Path(c) for c in cases] or [*sorted(shipped.glob("case[1-7].toml")), shipped / "case1-level.toml"]
     out.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = {p.stem: pool.submit(_run_one, p, out) for p in paths}
+        futures = {p.stem: pool.submit(_run_one, p, out, duration_s) for p in paths}
         results = {}
         for name, future in futures.items():
             results[name] = future.result()
@@ -222,10 +224,10 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path) -> int:
     report.parent.mkdir(parents=True, exist_ok=True)
     level_tables = None
     if not cases:
-        from sitl_plant.level_report import comparison_rows, comparison_table, saturation_sweep, sweep_table
+        from ibvs_sitl.level_report import comparison_rows, comparison_table, saturation_sweep, sweep_table
 
         print("level-mode tables (in process) ...", file=sys.stderr)
         level_tables = (comparison_table(comparison_rows()), sweep_table(saturation_sweep()))
-    _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(cases), level_tables)
+    _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(Path(c).stem for c in cases), level_tables)
     print(f"wrote {report}", file=sys.stderr)
     return 0 if all("error" not in r for r in results.values()) else 1

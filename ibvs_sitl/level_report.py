@@ -1,8 +1,8 @@
 """The level mode against the paper's, in process: the comparison table and the saturation sweep.
 
-Both run :func:`sitl_plant.closed_loop.simulate` (the same cores as the two
+Both run :func:`ibvs_sitl.closed_loop.simulate` (the same cores as the two
 processes, no I/O; landmark points with Gaussian noise, no blob rendering).
-``python -m sitl_plant.level_report`` prints the two markdown tables;
+``python -m ibvs_sitl.level_report`` prints the two markdown tables;
 ``ibvs-sitl batch`` puts them into ``docs/reproduction.md``.
 """
 
@@ -12,14 +12,15 @@ import dataclasses
 import math
 from concurrent.futures import ProcessPoolExecutor
 
-from sitl_plant.case import Case, Pose, load_case
-from sitl_plant.closed_loop import simulate
-from sitl_plant.metrics import convergence_time, residual_p2p
-from sitl_plant.orchestrator import CONFIGS
+from ibvs_sitl.case import Case, load_case
+from sitl_plant.world import Pose
+from ibvs_sitl.closed_loop import simulate
+from ibvs_sitl.metrics import convergence_time, residual_p2p
+from ibvs_sitl.shipped import configs_dir
 
 __all__ = ["comparison_rows", "comparison_table", "saturation_sweep", "sweep_table"]
 
-CASES = CONFIGS / "cases"
+CASES = configs_dir() / "cases"
 ROTOR_LIMITS_N = (0.0, 6.0)  # per rotor, as configs/plant.toml: 24 N total, thrust-to-weight 2.7
 
 

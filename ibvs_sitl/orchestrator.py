@@ -1,7 +1,10 @@
 """A closed-loop SITL run as separate processes: sitl-plant + ibvs-companion, watched over Zenoh.
 
-:func:`run_sitl` starts both on free loopback ports with a namespace of their
-own (so runs in parallel never meet), lockstep by default, and observes
+:func:`run_sitl` parses the case once, writes one complete config file per
+process into the run folder (``plant.toml``, ``companion.toml``: the case's
+world, target and controller, the free loopback ports, a namespace of the
+run's own so runs in parallel never meet), starts each process with
+``--config`` only, lockstep by default, and observes
 ``<ns>/truth/pose`` (50 Hz ground truth), ``<ns>/companion/features`` and
 ``<ns>/plant/events``. Case time 0 is the release: the plant holds the vehicle
 at the case's start until the companion has it armed in OFFBOARD. The run
@@ -27,18 +30,23 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
+import dataclasses as dc
+
 import numpy as np
 
+from companion import topics
+from companion.tomlconfig import to_toml
 from companion.zenoh_session import open_session
-from sitl_plant.case import Case, load_case
-from sitl_plant.child_process import ChildFailed, ChildProcess, free_port
-from sitl_plant.closed_loop import Trajectory
-from sitl_plant.figure import write_figure
-from sitl_plant.metrics import summarize
+from ibvs_sitl.case import Case, load_case
+from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
+from ibvs_sitl.figure import write_figure
+from ibvs_sitl.metrics import summarize
+from ibvs_sitl.run_configs import companion_config_for, plant_config_for
+from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
+from ibvs_sitl.trajectory import Trajectory
 
-__all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder", "CONFIGS"]
+__all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder"]
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 _START_TIMEOUT_S = 90.0
 
 
@@ -50,8 +58,8 @@ class SitlOptions:
     duration_s: float | None = None
     realtime: bool = False
     zenoh_router: bool = False
-    plant_config: Path = CONFIGS / "sitl" / "plant.toml"
-    companion_config: Path = CONFIGS / "sitl" / "companion.toml"
+    plant_config: Path = SITL_PLANT
+    companion_config: Path = SITL_COMPANION
 
 
 @dataclass
@@ -79,32 +87,6 @@ class Observer:
         with self.lock:
             released = self.truth[-1].get("release_time_us") if self.truth else None
         return None if released is None else released * 1e-6
-
-
-def _companion_env(case: Case, options: SitlOptions) -> dict[str, str]:
-    """The case's target, camera, controller and level mode, as IBVS_* overrides of the companion config."""
-    desired = case.desired_features()
-    cam, ctl = case.camera, case.controller
-
-    def toml(value) -> str:
-        return json.dumps(list(value)) if isinstance(value, (tuple, list, np.ndarray)) else repr(value)
-
-    env = {
-        "IBVS_TARGET_S_STAR": toml(desired.s_star.tolist()), "IBVS_TARGET_Z_STAR_M": toml(desired.z_star_m),
-        "IBVS_TARGET_A_STAR": toml(desired.a_star),
-        "IBVS_CAMERA_FX_PX": toml(cam.fx_px), "IBVS_CAMERA_FY_PX": toml(cam.fy_px), "IBVS_CAMERA_CX_PX": toml(cam.cx_px),
-        "IBVS_CAMERA_CY_PX": toml(cam.cy_px), "IBVS_CAMERA_WIDTH_PX": str(cam.width_px), "IBVS_CAMERA_HEIGHT_PX": str(cam.height_px),
-        "IBVS_CAMERA_OFFSET_FLU_M": toml(cam.offset_flu_m), "IBVS_DETECTION_POINT_COUNT": str(len(case.landmarks.points_m)),
-        "IBVS_CONTROLLER_MASS_KG": toml(ctl.mass_kg), "IBVS_CONTROLLER_K_V": toml(ctl.k_v),
-        "IBVS_CONTROLLER_K_SPRING": toml(ctl.k_spring), "IBVS_CONTROLLER_GAMMA": toml(ctl.gamma),
-        "IBVS_CONTROLLER_GRAVITY_M_S2": toml(ctl.gravity_m_s2),
-        "IBVS_LEVEL_ENABLED": "true" if case.level.enabled else "false",
-        "IBVS_LEVEL_TAU_LATERAL_S": toml(case.level.tau_lateral_s), "IBVS_LEVEL_TAU_VERTICAL_S": toml(case.level.tau_vertical_s),
-        "IBVS_LEVEL_RATE_ALPHA": toml(case.level.rate_alpha), "IBVS_LEVEL_RATE_BETA": toml(case.level.rate_beta),
-    }
-    if options.realtime:
-        env["IBVS_CLOCK_LOCKSTEP"] = "false"
-    return env
 
 
 def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
@@ -160,32 +142,36 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     mav_port, zenoh_port, observer_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
-    py = sys.executable
-    plant_args = [py, "-m", "sitl_plant.server", "--config", str(options.plant_config), "--case", str(case_path),
-                  "--mavlink", f"udpin:127.0.0.1:{mav_port}", "--namespace", namespace,
-                  "--clock", "realtime" if options.realtime else "lockstep"]
-    companion_args = [py, "-m", "companion.daemon", "--config", str(options.companion_config),
-                      "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--namespace", namespace, "--output-mode", options.output_mode]
+    plant = plant_config_for(case, options.plant_config, options.realtime)
+    companion = companion_config_for(case, options.companion_config, options.output_mode, options.realtime)
+    plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",)))
+    companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"))
     if options.zenoh_router:
-        plant_args += ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
-        companion_args += ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
+        plant_zenoh = dc.replace(plant.zenoh, mode="client", listen=(), connect=(endpoint,))
+        companion_zenoh = dc.replace(companion.zenoh, mode="client", listen=(), connect=(endpoint,))
         observer_conf = {"mode": "router", "listen": [endpoint]}
     else:
         # peers do not route for each other: the observer reaches the plant, the companion reaches
         # both, each connection made by the one who starts later so that no early sample is lost
-        plant_args += ["--zenoh-listen", endpoint]
-        companion_args += ["--zenoh-connect", endpoint, "--zenoh-connect", observer_endpoint]
+        plant_zenoh = dc.replace(plant.zenoh, mode="peer", listen=(endpoint,), connect=())
+        companion_zenoh = dc.replace(companion.zenoh, mode="peer", listen=(), connect=(endpoint, observer_endpoint))
         observer_conf = {"mode": "peer", "connect": [endpoint], "listen": [observer_endpoint]}
-    env = _companion_env(case, options)
-    (folder / "companion.env").write_text("".join(f"{k}={v}\n" for k, v in env.items()))
+    plant = dc.replace(plant, zenoh=dc.replace(plant_zenoh, namespace=namespace))
+    companion = dc.replace(companion, zenoh=dc.replace(companion_zenoh, namespace=namespace))
+    source = f"written by ibvs-sitl for {case.info.name} ({case_path}); every key is the process's whole configuration"
+    (folder / "plant.toml").write_text(to_toml(plant, f"sitl-plant config {source}"))
+    (folder / "companion.toml").write_text(to_toml(companion, f"ibvs-companion config {source}"))
+    py = sys.executable
+    plant_args = [py, "-m", "sitl_plant.server", "--config", str(folder / "plant.toml")]
+    companion_args = [py, "-m", "companion.daemon", "--config", str(folder / "companion.toml")]
     obs = Observer()
     children: list[ChildProcess] = []
     started = time.perf_counter()
     try:
         with open_session(**observer_conf) as session:
-            session.declare_subscriber(f"{namespace}/truth/pose", obs.subscriber(obs.truth))
-            session.declare_subscriber(f"{namespace}/companion/features", obs.subscriber(obs.features))
-            session.declare_subscriber(f"{namespace}/plant/events", obs.subscriber(obs.events))
+            session.declare_subscriber(topics.truth_pose(namespace), obs.subscriber(obs.truth))
+            session.declare_subscriber(topics.companion_features(namespace), obs.subscriber(obs.features))
+            session.declare_subscriber(topics.plant_events(namespace), obs.subscriber(obs.events))
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:
@@ -193,7 +179,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
                 if time.perf_counter() - started > _START_TIMEOUT_S:
                     raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n" + children[0].tail())
                 time.sleep(0.02)
-            children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log", env))
+            children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log"))
             t0 = None
             while True:
                 for child in children:

@@ -1,0 +1,199 @@
+"""The companion's control step: one IMU sample, the attitude and the newest frame's points -> a setpoint.
+
+Pure: no sockets, no clocks, no threads. The daemon (:mod:`companion.daemon`)
+calls it once per HIGHRES_IMU sample; the harness's in-process loop calls the
+same object once per simulated step, so both fly one control law.
+
+Inputs (frames as named):
+
+* :class:`ImuSample` — the flight controller's time (us), gyro (rad/s, body
+  FLU) and specific force (m/s^2, body FLU);
+* the attitude quaternion (w, x, y, z; body FLU -> world ENU) or None;
+* the newest :class:`~companion.vision.PointMeasurement` (normalized points of
+  the real camera and their exposure stamp, ns in the FC's clock), whether the
+  newest frame was rejected, and a version number that changes with every new
+  measurement.
+
+Per step: detect a flight-controller restart (its clock jumps back), update the
+gravity direction ``y`` (body FLU), turn a new frame's points into the features
+``s`` (4,) and the body Jacobian ``P`` (4, 6) — once per frame, of the real
+camera (``paper`` mode) or the gravity-aligned virtual camera with feature-rate
+damping (``level`` mode) — ask the :class:`~companion.supervisor.Supervisor`
+what to output, run eq. 56 and map thrust (N) and torque (N m, FLU) to a
+MAVLink-shaped command (:mod:`companion.setpoints`).
+
+The feature age is the IMU time minus the frame's exposure stamp
+(``clock.frame_stamps = "fcu"``: the camera stamps in the FC's clock, as
+``sitl-plant`` does) or minus the IMU time at which the step first saw the
+frame (``"receipt"``: a camera on another clock).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.controller import virtual_spring_control
+from companion.frames import gravity_direction
+from companion.gravity import ComplementaryGravity
+from companion.jacobian import body_jacobian
+from companion.level import FeatureRateFilter, damped_features, level_features, level_jacobian
+from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
+from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
+from companion.supervisor import Supervisor
+from companion.vision import PointMeasurement
+
+__all__ = ["ImuSample", "FrameFeatures", "StepResult", "ControlStep"]
+
+_DEFAULT_DT_S = 0.001
+_CLOCK_RESET_US = 1_000_000
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU sample: FC time (us), gyro (rad/s, body FLU), specific force (m/s^2, body FLU)."""
+
+    time_us: int
+    gyro_flu_rad_s: np.ndarray
+    accel_flu_m_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class FrameFeatures:
+    """The features a frame gave the controller: stamp (ns), ``s`` (4,), its points (N, 2, normalized)."""
+
+    stamp_ns: int
+    s: np.ndarray
+    points: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one step decided.
+
+    ``output`` is ``none``, ``control`` or ``hold``; ``command`` the setpoint to
+    send (None: send nothing); ``requests`` what to ask the FC (offboard, arm,
+    land); ``transitions`` the supervisor's (from, to, why) since the last step;
+    ``new_features`` the features of a frame used for the first time;
+    ``problem`` a (key, reason) to count and log once.
+    """
+
+    output: str
+    command: RateCommand | TorqueCommand | None = None
+    requests: tuple[str, ...] = ()
+    transitions: tuple[tuple[str, str, str], ...] = ()
+    new_features: FrameFeatures | None = None
+    problem: tuple[str, str] | None = None
+
+
+@dataclass
+class _View:
+    """Features and Jacobian of the newest usable frame, and when the step first saw it."""
+
+    s: np.ndarray
+    jacobian: np.ndarray
+    stamp_us: int
+    seen_us: int
+
+
+@dataclass
+class ControlStep:
+    """The control step of one companion; ``supervisor`` also takes heartbeats and ACKs from the shell."""
+
+    config: CompanionConfig
+    supervisor: Supervisor = field(init=False)
+    mapper: SetpointMapper = field(init=False)
+    counts: Counter = field(default_factory=Counter)
+
+    def __post_init__(self) -> None:
+        c = self.config
+        self.supervisor = Supervisor(c.startup, c.failsafe)
+        self.mapper = SetpointMapper(c.output)
+        self.s_star = np.array(c.target.s_star, dtype=float)
+        self._offset = np.array(c.camera.offset_flu_m, dtype=float)
+        self._gravity_filter = ComplementaryGravity(c.gravity.accel_gain_1_s)
+        self._rates = FeatureRateFilter(c.level.rate_alpha, c.level.rate_beta)
+        self._view: _View | None = None
+        self._version_seen = 0
+        self._rejected = False
+        self._last_imu_us: int | None = None
+
+    @property
+    def view_s(self) -> np.ndarray | None:
+        """The features (4,) of the newest usable frame, as fed to eq. 56 (None before the first)."""
+        return None if self._view is None else self._view.s
+
+    # ---- pieces -------------------------------------------------------------------------
+    def _gravity(self, imu: ImuSample, attitude_q_enu_flu: np.ndarray | None, dt_s: float) -> np.ndarray | None:
+        if self.config.gravity.source == "complementary":
+            return self._gravity_filter.update(imu.gyro_flu_rad_s, imu.accel_flu_m_s2, dt_s)
+        return None if attitude_q_enu_flu is None else gravity_direction(attitude_q_enu_flu)
+
+    def _features(self, points: np.ndarray, stamp_ns: int, y: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``s`` and ``P`` of a frame (raises DegeneratePointSet); level mode needs ``y``."""
+        t = self.config.target
+        if not self.config.level.enabled:
+            m = Moments.from_points(points)
+            return features_from_moments(m, t.z_star_m, t.a_star), body_jacobian(interaction_from_moments(m, t.z_star_m, t.a_star), self._offset)
+        if y is None:
+            raise DegeneratePointSet("no gravity direction yet for the level view")
+        s, P = level_features(points, y, t.z_star_m, t.a_star, self._offset)
+        return damped_features(s, self._rates.update(s, stamp_ns * 1e-9), self.config.level), P
+
+    def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:
+        try:
+            s, P = self._features(measurement.points, measurement.stamp_ns, y)
+        except DegeneratePointSet as exc:
+            self._rejected = True
+            return None, ("degenerate_points", f"frame gave no features: {exc}")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(P))):
+            self._rejected = True
+            return None, ("non_finite_features", "frame gave non-finite features")
+        self._view = _View(s, P, measurement.stamp_ns // 1000, now_us)
+        return FrameFeatures(measurement.stamp_ns, s, measurement.points), None
+
+    def _age_s(self, now_us: int) -> float | None:
+        if self._view is None:
+            return None
+        since = self._view.stamp_us if self.config.clock.frame_stamps == "fcu" else self._view.seen_us
+        return (now_us - since) * 1e-6
+
+    # ---- the step -------------------------------------------------------------------------
+    def step(self, imu: ImuSample, attitude_q_enu_flu: np.ndarray | None, latest: PointMeasurement | None,
+             frame_rejected: bool, version: int) -> StepResult:
+        """Decide and compute this IMU sample's command (see the module docstring)."""
+        t_us = int(imu.time_us)
+        if self._last_imu_us is not None and t_us < self._last_imu_us - _CLOCK_RESET_US:
+            self._view, self._version_seen = None, version
+            self._rates.reset()
+            self.supervisor.on_fcu_restart()
+        dt = _DEFAULT_DT_S if self._last_imu_us is None or t_us <= self._last_imu_us else (t_us - self._last_imu_us) * 1e-6
+        self._last_imu_us = t_us
+        y = self._gravity(imu, attitude_q_enu_flu, dt)
+        new_features = problem = None
+        if version != self._version_seen and latest is not None:
+            self._version_seen = version
+            self._rejected = False
+            new_features, problem = self._take_frame(latest, y, t_us)
+        decision = self.supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
+        result = dict(output=decision.output, requests=decision.requests, transitions=tuple(self.supervisor.drain_transitions()),
+                      new_features=new_features, problem=problem)
+        if decision.output == "none":
+            return StepResult(**result)
+        if y is None or self._view is None:
+            return StepResult(**{**result, "problem": ("no_attitude", "no attitude or features yet: nothing sent")})
+        s, P = self._view.s, self._view.jacobian
+        if self.config.level.enabled:
+            P = level_jacobian(P, y)
+        if decision.output == "hold":
+            s = self.s_star
+        gyro = np.asarray(imu.gyro_flu_rad_s, dtype=float)
+        out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
+        if not (math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_nm)) and np.all(np.isfinite(gyro))):
+            return StepResult(**{**result, "problem": ("nan_output", "non-finite controller input or output: nothing sent")})
+        self.counts[f"output_{decision.output}"] += 1
+        return StepResult(**{**result, "command": self.mapper.map(out.thrust_n, out.torque_nm, gyro)})

@@ -1,0 +1,180 @@
+"""The companion's link to the flight controller: a small interface, and its pymavlink implementation.
+
+The daemon talks to the flight controller only through :class:`FcuLink`
+(the shape of httpx's transport: send, receive, close), so everything above
+it is tested without MAVLink. :class:`MavlinkFcuLink` is the one
+implementation that speaks MAVLink 2, and the one place where MAVLink's FRD
+and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
+
+* in: HEARTBEAT -> :class:`Heartbeat`; ATTITUDE_QUATERNION (FRD -> NED) ->
+  :class:`Attitude` (FLU -> ENU); HIGHRES_IMU (FRD) -> :class:`ImuSample`
+  (FLU); CAMERA_TRIGGER -> :class:`FrameAnnounced`; COMMAND_ACK of our
+  requests -> :class:`CommandAck`; garbage, bad signatures, non-unit or
+  non-finite attitudes -> :class:`BadInput`. Only messages from the target
+  system and component count.
+* out: :class:`~companion.setpoints.RateCommand` -> SET_ATTITUDE_TARGET
+  (type mask 128: body rates FRD + thrust, ``time_boot_ms`` = the IMU sample's
+  time), :class:`~companion.setpoints.TorqueCommand` ->
+  SET_ACTUATOR_CONTROL_TARGET group 0; the requests ``offboard`` (PX4's
+  DO_SET_MODE custom main mode 6), ``arm``, ``land``; HEARTBEAT as an onboard
+  controller (type 18, autopilot 8); STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from companion.config import MavlinkConfig
+from companion.control_step import ImuSample
+from companion.frames import frd_to_flu, quat_ned_frd_to_enu_flu
+from companion.mavlink_io import PX4_OFFBOARD_MAIN_MODE, load_signing_key, mavutil, open_link
+from companion.setpoints import RateCommand, TorqueCommand
+
+__all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
+
+mav = mavutil.mavlink
+_REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: "offboard", mav.MAV_CMD_COMPONENT_ARM_DISARM: "arm", mav.MAV_CMD_NAV_LAND: "land"}
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """The flight controller is alive."""
+
+
+@dataclass(frozen=True)
+class Attitude:
+    """The FC's attitude estimate (w, x, y, z): body FLU -> world ENU."""
+
+    quat_enu_flu: np.ndarray
+
+
+@dataclass(frozen=True)
+class FrameAnnounced:
+    """A camera frame was exposed at ``time_us`` (FC clock); lockstep waits for it."""
+
+    time_us: int
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    """The FC's answer to one of our requests (``offboard``, ``arm``, ``land``); MAV_RESULT code."""
+
+    request: str
+    accepted: bool
+    result: int
+
+
+@dataclass(frozen=True)
+class BadInput:
+    """Something unusable arrived; ``reason`` says what (counted and logged once by the daemon)."""
+
+    reason: str
+
+
+FcuEvent = Heartbeat | Attitude | ImuSample | FrameAnnounced | CommandAck | BadInput
+
+
+class FcuLink(Protocol):
+    """What the daemon needs of a flight-controller link."""
+
+    def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None: ...
+
+    def send_request(self, request: str) -> None: ...
+
+    def send_heartbeat(self) -> None: ...
+
+    def send_status(self, text: str) -> None: ...
+
+    def receive(self, timeout_s: float) -> list[FcuEvent]: ...
+
+    def close(self) -> None: ...
+
+
+class MavlinkFcuLink:
+    """:class:`FcuLink` over any pymavlink URL (UDP, TCP, serial), optionally signed."""
+
+    def __init__(self, config: MavlinkConfig):
+        self.config = config
+        key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
+        self.link = open_link(config.url, config.system_id, config.component_id, key)
+
+    # ---- out ----------------------------------------------------------------------------
+    def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None:
+        c = self.config
+        if isinstance(command, RateCommand):
+            self.link.mav.set_attitude_target_send(time_us // 1000, c.target_system, c.target_component, 128, [1.0, 0.0, 0.0, 0.0],
+                                                   *command.rates_frd_rad_s, command.thrust_norm)
+        else:
+            controls = [*command.torque_frd_norm, command.thrust_norm, 0.0, 0.0, 0.0, 0.0]
+            self.link.mav.set_actuator_control_target_send(time_us, 0, c.target_system, c.target_component, controls)
+
+    def send_request(self, request: str) -> None:
+        c = self.config
+        params = {
+            "offboard": (mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD_MAIN_MODE),
+            "arm": (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0),
+            "land": (mav.MAV_CMD_NAV_LAND, 0, 0),
+        }
+        command, p1, p2 = params[request]
+        self.link.mav.command_long_send(c.target_system, c.target_component, command, 0, p1, p2, 0, 0, 0, 0, 0)
+
+    def send_heartbeat(self) -> None:
+        self.link.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+
+    def send_status(self, text: str) -> None:
+        self.link.mav.statustext_send(mav.MAV_SEVERITY_INFO, text[:50].encode())
+
+    # ---- in -----------------------------------------------------------------------------
+    def receive(self, timeout_s: float) -> list[FcuEvent]:
+        """Wait up to ``timeout_s`` for input, then return every event that has arrived."""
+        fd = getattr(self.link, "fd", None)
+        if fd is not None:
+            select.select([fd], [], [], timeout_s)
+        else:
+            time.sleep(min(timeout_s, 0.001))
+        events: list[FcuEvent] = []
+        while True:
+            try:
+                msg = self.link.recv_msg()
+            except (OSError, ValueError) as exc:
+                events.append(BadInput(f"link error: {exc}"))
+                return events
+            if msg is None:
+                return events
+            try:
+                event = self._event(msg)
+            except (TypeError, ValueError, AttributeError) as exc:  # a message we cannot read must not stop us
+                event = BadInput(f"{msg.get_type()} unreadable: {type(exc).__name__}: {exc}")
+            if event is not None:
+                events.append(event)
+
+    def _event(self, msg) -> FcuEvent | None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return BadInput(getattr(msg, "reason", "bad data"))
+        c = self.config
+        if msg.get_srcSystem() != c.target_system or msg.get_srcComponent() != c.target_component:
+            return None
+        if kind == "HEARTBEAT":
+            return Heartbeat()
+        if kind == "HIGHRES_IMU":
+            return ImuSample(int(msg.time_usec), frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro])),
+                             frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc])))
+        if kind == "ATTITUDE_QUATERNION":
+            q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
+            if not (np.all(np.isfinite(q)) and abs(float(q @ q) - 1.0) < 1e-3):
+                return BadInput("non-unit or non-finite attitude quaternion ignored")
+            return Attitude(quat_ned_frd_to_enu_flu(q))
+        if kind == "CAMERA_TRIGGER":
+            return FrameAnnounced(int(msg.time_usec))
+        if kind == "COMMAND_ACK" and msg.command in _REQUEST_OF_COMMAND:
+            return CommandAck(_REQUEST_OF_COMMAND[msg.command], msg.result == mav.MAV_RESULT_ACCEPTED, int(msg.result))
+        return None
+
+    def close(self) -> None:
+        self.link.close()

@@ -1,0 +1,140 @@
+"""In-process closed loop: the plant's core and the daemon's control step, stepped together, no I/O.
+
+The same objects the two processes run, in one loop at the case's control
+period (1 ms):
+
+* the plant (:class:`sitl_plant.plant.Plant`): rigid body, mixer, IMU, ground,
+  and its emulated flight controller with the offboard rules and the rate loop;
+  it holds the vehicle at the case's start until it is armed in OFFBOARD;
+* the companion's :class:`~companion.control_step.ControlStep` with the
+  config the orchestrator would give the daemon
+  (:func:`~ibvs_sitl.run_configs.companion_config_for`): start-up (stream,
+  OFFBOARD, arm), failsafes, eq. 56 or the level mode, the setpoint mapping.
+
+What differs from the two-process run: frames are the landmark projections
+with Gaussian point noise (``sensing.noise_px``, seeded) instead of rendered
+images and blob detection; setpoints and telemetry are not rounded to
+MAVLink's float32; the attitude is the plant's truth. A frame with a
+landmark out of view is rejected, as the daemon would. Time 0 of the
+:class:`~ibvs_sitl.trajectory.Trajectory` is the release from the hold.
+Deterministic for a given case.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from companion.control_step import ControlStep, ImuSample
+from companion.frames import frd_to_flu
+from companion.setpoints import RateCommand, TorqueCommand
+from companion.vision import PointMeasurement
+from ibvs_sitl.case import Case
+from ibvs_sitl.run_configs import companion_config_for, plant_config_for
+from ibvs_sitl.trajectory import Trajectory
+from sitl_plant.flight_controller import Mode, RateSetpoint, TorqueSetpoint
+from sitl_plant.plant import Plant
+
+__all__ = ["simulate"]
+
+_RELEASE_TIMEOUT_S = 10.0
+
+
+def _setpoint(command: RateCommand | TorqueCommand) -> RateSetpoint | TorqueSetpoint:
+    """What the plant's MAVLink adapter makes of the command (FRD on the wire -> FLU)."""
+    if isinstance(command, RateCommand):
+        return RateSetpoint(frd_to_flu(command.rates_frd_rad_s), command.thrust_norm)
+    return TorqueSetpoint(frd_to_flu(command.torque_frd_norm), command.thrust_norm)
+
+
+def _request(plant: Plant, what: str) -> bool:
+    """A companion request answered by the plant's flight controller, as over MAVLink."""
+    fc, quat = plant.fc, plant.state.quat
+    if what == "offboard":
+        return fc.request_mode(Mode.OFFBOARD, plant.time_s, quat).accepted
+    if what == "arm":
+        return fc.request_arm(True, force=False, landed=plant.landed()).accepted
+    return fc.request_land(quat).accepted
+
+
+def simulate(case: Case, progress: Callable[[float], None] | None = None, output_mode: str = "rates") -> Trajectory:
+    """Run ``case`` for its duration after the release; ``progress(sim_time_s)`` about once per sim second."""
+    plant = Plant(plant_config_for(case))
+    control = ControlStep(companion_config_for(case, output_mode=output_mode))
+    camera, landmarks = case.camera, case.landmarks.array
+    rng = np.random.default_rng(case.info.seed)
+    latest: PointMeasurement | None = None
+    rejected, version = False, 0
+    rec = {k: [] for k in ("t", "p", "q", "s", "thrust", "torque", "sat")}
+    img_t, img_pts = [], []
+    taken = dropped = done = 0
+    diverged = False
+    t0_us: int | None = None
+    end_us = None
+    while end_us is None or plant.time_us < end_us:
+        if plant.frame_due():
+            pixels = camera.observe(landmarks, plant.state.position_m, plant.state.quat, case.sensing.noise_px, rng)
+            if t0_us is not None:
+                taken += 1
+            if np.all(camera.in_view(pixels)):
+                latest, rejected, version = PointMeasurement(camera.to_normalized(pixels), plant.time_us * 1000), False, version + 1
+            else:
+                rejected = True
+                dropped += t0_us is not None
+        control.supervisor.on_fcu_heartbeat(plant.time_s)  # an in-process FC never goes silent
+        imu = ImuSample(plant.time_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
+        result = control.step(imu, plant.state.quat, latest, rejected, version)
+        for what in result.requests:
+            control.supervisor.on_ack(what, _request(plant, what), plant.time_s)
+        if result.new_features is not None and t0_us is not None:
+            img_t.append((plant.time_us - t0_us) * 1e-6)
+            img_pts.append(result.new_features.points)
+        if result.command is not None:
+            plant.fc.on_setpoint(_setpoint(result.command), plant.time_s)
+        saturated_before = plant.saturated_steps
+        plant.advance()
+        if t0_us is None:
+            if plant.release_time_us is None:
+                if plant.time_s > _RELEASE_TIMEOUT_S:
+                    raise RuntimeError(f"{case.info.name}: not released (armed in OFFBOARD) within {_RELEASE_TIMEOUT_S:g} s; "
+                                       f"companion state {control.supervisor.state.value}")
+                continue
+            t0_us = plant.release_time_us
+            end_us = t0_us + int(round(case.info.duration_s * 1e6))
+        k = (plant.time_us - t0_us) // int(round(plant.step_s * 1e6))
+        if k % case.timing.record_every == 0:
+            rec["t"].append((plant.time_us - t0_us) * 1e-6)
+            rec["p"].append(plant.state.position_m)
+            rec["q"].append(plant.state.quat)
+            rec["s"].append(control.s_star if control.view_s is None else control.view_s)
+            rec["thrust"].append(plant.last_thrust_n)
+            rec["torque"].append(plant.last_torque_nm)
+            rec["sat"].append(plant.saturated_steps > saturated_before)
+        done += 1
+        p = plant.state.position_m
+        if not np.all(np.isfinite(p)) or abs(p).max() > 1e3:
+            diverged = True
+            break
+        if progress is not None and k % 1000 == 0:
+            progress(k * plant.step_s)
+
+    desired = case.desired_features()
+    return Trajectory(
+        time_s=np.array(rec["t"]),
+        position_m=np.array(rec["p"]),
+        quat=np.array(rec["q"]),
+        features=np.array(rec["s"]),
+        thrust_n=np.array(rec["thrust"]),
+        torque_nm=np.array(rec["torque"]),
+        saturated=np.array(rec["sat"], dtype=bool),
+        image_time_s=np.array(img_t),
+        image_points=np.array(img_pts),
+        s_star=desired.s_star,
+        goal_position_m=np.array(case.goal.position_m),
+        goal_yaw_rad=case.goal.yaw_rad,
+        control_steps=done,
+        frames_taken=taken,
+        frames_dropped=dropped,
+        diverged=diverged or not plant.fc.armed,
+    )

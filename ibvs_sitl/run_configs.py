@@ -1,0 +1,54 @@
+"""The two processes' configs of a run, derived from one case: the case is parsed here, once.
+
+:func:`plant_config_for` and :func:`companion_config_for` start from the SITL
+pair's files (``configs/sitl/``, or others given) and put the case into them:
+the plant gets the world and the start pose, the companion the target seen
+from the goal, the camera, the landmark count, the controller gains and the
+level mode. The orchestrator writes both into the run folder
+(:func:`~companion.tomlconfig.to_toml`) and points each process at its file;
+the in-process loop uses the same objects.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+from companion.config import CompanionConfig, load_companion_config
+from ibvs_sitl.case import Case
+from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
+from sitl_plant.config import PlantConfig, load_plant_config
+from sitl_plant.world import Scenario
+
+__all__ = ["plant_config_for", "companion_config_for"]
+
+
+def plant_config_for(case: Case, base: Path = SITL_PLANT, realtime: bool = False) -> PlantConfig:
+    """The plant config of ``case``: ``base`` with the case's world, start pose, name and seed."""
+    config = load_plant_config(base)
+    config = dc.replace(config, vehicle=case.vehicle, rotors=case.rotors, camera=case.camera, sensing=case.sensing,
+                        landmarks=case.landmarks, start=case.start, scenario=Scenario(case.info.name, case.info.seed))
+    config = dc.replace(config, clock=dc.replace(config.clock, step_s=case.timing.control_period_s,
+                                                 mode="realtime" if realtime else config.clock.mode))
+    fc = dc.replace(config.flight_controller, mass_kg=case.vehicle.mass_kg, gravity_m_s2=case.vehicle.gravity_m_s2)
+    return dc.replace(config, flight_controller=fc)
+
+
+def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: str = "rates",
+                         realtime: bool = False) -> CompanionConfig:
+    """The companion config of ``case``: ``base`` (no environment) with the case's target and controller."""
+    config = load_companion_config(base, environ={})
+    desired = case.desired_features()
+    cam = case.camera
+    return dc.replace(
+        config,
+        target=dc.replace(config.target, s_star=tuple(float(v) for v in desired.s_star), z_star_m=desired.z_star_m,
+                          a_star=desired.a_star, file=""),
+        camera=dc.replace(config.camera, source="config", fx_px=cam.fx_px, fy_px=cam.fy_px, cx_px=cam.cx_px, cy_px=cam.cy_px,
+                          width_px=cam.width_px, height_px=cam.height_px, offset_flu_m=cam.offset_flu_m),
+        detection=dc.replace(config.detection, point_count=len(case.landmarks.points_m)),
+        controller=case.controller,
+        level=case.level,
+        output=dc.replace(config.output, mode=output_mode),
+        clock=dc.replace(config.clock, lockstep=not realtime),
+    )
