@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from sitl_plant.case import load_case
+from ibvs_sitl.case import load_case
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = ROOT / "configs" / "cases"

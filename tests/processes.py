@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from companion.mavlink_io import open_link
-from sitl_plant.child_process import ChildProcess, free_port
+from ibvs_sitl.child_process import ChildProcess, free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.zenoh_session import open_session
-from sitl_plant.orchestrator import Observer
+from ibvs_sitl.orchestrator import Observer
 from tests.processes import ROOT, Process, free_port, free_tcp_port, gcs_link
 
 SITL_PLANT = ROOT / "configs" / "sitl" / "plant.toml"

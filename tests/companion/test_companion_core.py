@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from companion.config import FailsafeConfig, OutputConfig, StartupConfig, load_companion_config
+from companion.config import load_companion_config
 from companion.gravity import ComplementaryGravity, gravity_from_attitude
-from companion.rotations import quat_from_euler, quat_integrate
-from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
-from companion.supervisor import State, Supervisor
+from companion.frames import quat_from_euler, quat_integrate
+from companion.setpoints import OutputConfig, RateCommand, SetpointMapper, TorqueCommand
+from companion.supervisor import FailsafeConfig, StartupConfig, State, Supervisor
 from companion.tomlconfig import ConfigError
 from tests.conftest import ROOT
 

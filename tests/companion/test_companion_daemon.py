@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 
 from companion.image_wire import CameraInfo, Frame, encode_frame
-from companion.mavlink_frames import quat_enu_flu_to_ned_frd
+from companion.frames import quat_enu_flu_to_ned_frd
 from companion.mavlink_io import load_signing_key, mavutil, open_link
 from companion.zenoh_session import open_session
 from sitl_plant.render import Renderer
 from tests.processes import free_port, free_tcp_port, running
+
+pytestmark = pytest.mark.process
 
 mav = mavutil.mavlink
 

@@ -10,20 +10,19 @@ import pytest
 
 from companion.config import TargetConfig
 from companion.detection import BlobDetector
-from companion.rotations import quat_from_euler
-from companion.vision import FeatureExtractor, FeatureMeasurement, Intrinsics, Rejected
+from companion.frames import quat_from_euler
+from companion.moments import point_features
+from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
 from sitl_plant.render import Renderer
 from tests.processes import free_port, free_tcp_port, plant_args, running
 
-POINT_A = Path(__file__).parent / "cases" / "point_a.toml"
+POINT_A = Path(__file__).parents[1] / "cases" / "point_a.toml"
 
 
 @pytest.fixture
 def extractor(case1):
     cam = case1.camera
-    desired = case1.desired_features()
-    return FeatureExtractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px), BlobDetector(), 4,
-                            desired.z_star_m, desired.a_star)
+    return FeatureExtractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px), BlobDetector(), 4)
 
 
 def test_detected_centroids_are_within_0_3_px_of_the_projection(case1):
@@ -45,8 +44,9 @@ def test_detected_centroids_are_within_0_3_px_of_the_projection(case1):
 def test_features_at_the_goal_match_the_desired_features(case1, extractor):
     image = Renderer(case1.camera, case1.landmarks.array).render(np.array(case1.goal.position_m), case1.goal.quat)
     result = extractor.measure(image, 0)
-    assert isinstance(result, FeatureMeasurement)
-    np.testing.assert_allclose(result.s, case1.desired_features().s_star, atol=1e-3)
+    assert isinstance(result, PointMeasurement)
+    desired = case1.desired_features()
+    np.testing.assert_allclose(point_features(result.points, desired.z_star_m, desired.a_star), desired.s_star, atol=1e-3)
 
 
 def test_frames_with_a_missing_or_an_extra_blob_are_rejected(case1, extractor):
@@ -71,6 +71,7 @@ def test_undistortion_inverts_the_plumb_bob_model():
     np.testing.assert_allclose(intr.normalize(pixels.reshape(-1, 2)), normalized, atol=1e-6)
 
 
+@pytest.mark.process
 def test_teach_on_the_plants_view_at_point_a_reproduces_the_configured_target(tmp_path):
     zenoh_port = free_tcp_port()
     out = tmp_path / "target.toml"

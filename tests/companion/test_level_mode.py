@@ -8,9 +8,9 @@ import pytest
 
 from companion.level import FeatureRateFilter, LevelSettings, gravity_aligned_points, level_features, leveling_rotation
 from companion.moments import point_features
-from companion.rotations import gravity_direction, quat_from_axis_angle, quat_from_euler, quat_multiply
-from sitl_plant.case import Pose, load_case
-from sitl_plant.closed_loop import simulate
+from companion.frames import gravity_direction, quat_from_axis_angle, quat_from_euler, quat_multiply
+from ibvs_sitl.case import Pose, load_case
+from ibvs_sitl.closed_loop import simulate
 from tests.conftest import CASES
 
 
@@ -70,6 +70,7 @@ def _lateral_run(k, tau, d1=0.0, seconds=24.0, start=(0.05, 0.0, 0.5)):
         info=dataclasses.replace(case.info, duration_s=seconds)))
 
 
+@pytest.mark.simulation
 @pytest.mark.parametrize("k", [60.0, 100.0])
 def test_undamped_lateral_period_matches_the_prediction(k):
     # docs/level-mode.md: w = g sqrt(m / k); tau = 0 and no drag leave an undamped oscillator
@@ -82,6 +83,7 @@ def test_undamped_lateral_period_matches_the_prediction(k):
     assert np.abs(x[t > t[-1] - 5]).max() > 0.03  # no decay without damping
 
 
+@pytest.mark.simulation
 def test_inside_the_damping_range_it_converges_without_drag_and_above_it_does_not():
     good = _lateral_run(20.0, tau=0.8, start=(0.5, 0.5, 2.0))
     assert good.position_error_m[good.time_s > 15].max() < 0.01
@@ -89,8 +91,9 @@ def test_inside_the_damping_range_it_converges_without_drag_and_above_it_does_no
     assert bad.diverged or bad.position_error_m[bad.time_s > 15].max() > 0.05
 
 
+@pytest.mark.simulation
 def test_case1_level_in_process_converges_without_a_limit_cycle():
-    from sitl_plant.metrics import convergence_time, residual_p2p
+    from ibvs_sitl.metrics import convergence_time, residual_p2p
 
     run = simulate(load_case(CASES / "case1-level.toml"))
     assert convergence_time(run) is not None and convergence_time(run) <= 15.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from companion.tomlconfig import ConfigError
-from sitl_plant.case import load_case
+from ibvs_sitl.case import load_case
 from tests.conftest import CASES
 
 

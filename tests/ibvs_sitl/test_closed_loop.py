@@ -5,8 +5,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sitl_plant.case import Pose
-from sitl_plant.closed_loop import simulate
+from ibvs_sitl.case import Pose
+from ibvs_sitl.closed_loop import simulate
+
+pytestmark = pytest.mark.simulation  # whole in-process runs, seconds each
 
 
 def _with_spring(case, k, duration_s=None):

@@ -1,5 +1,6 @@
 """``ibvs-sitl`` as a real process: summary, run folder, and the orchestration of its children."""
 
+import pytest
 import json
 import os
 import signal
@@ -11,13 +12,15 @@ from pathlib import Path
 
 from tests.conftest import CASES
 
+pytestmark = pytest.mark.process
+
 SUMMARY_KEYS = {
     "case", "controller", "output_mode", "sim_time_s", "wall_time_s", "real_time_factor", "converged",
     "convergence_time_s", "final_position_error_m", "final_yaw_error_rad", "final_feature_error",
     "max_tilt_rad", "residual_p2p_m", "frames_published", "frames_used", "setpoints_received",
     "failsafe_events",
 }
-CMD = [sys.executable, "-m", "sitl_plant.ibvs_sitl"]
+CMD = [sys.executable, "-m", "ibvs_sitl.cli"]
 
 
 def _processes_with(text: str) -> list[int]:
@@ -46,14 +49,16 @@ def test_sitl_run_json_summary_folder_and_no_children_left(tmp_path):
     proc = _run(tmp_path, "--json", "--duration", "3")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert set(summary) == SUMMARY_KEYS
+    assert set(summary) == SUMMARY_KEYS | {"run_folder"}
+    run_folder = Path(summary.pop("run_folder"))
     assert summary["case"] == "case1" and summary["output_mode"] == "rates" and summary["sim_time_s"] >= 2.9
     assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 2900
     assert len(summary["final_feature_error"]) == 4
     (folder,) = tmp_path.glob("case1-rates-*")
-    assert {"telemetry.npz", "summary.json", "figure.png", "plant.log", "companion.log", "companion.env"} <= {p.name for p in folder.iterdir()}
+    assert folder == run_folder
+    assert {"telemetry.npz", "summary.json", "figure.png", "plant.log", "companion.log", "plant.toml", "companion.toml"} <= {p.name for p in folder.iterdir()}
     assert json.loads((folder / "summary.json").read_text()) == summary
-    assert _processes_with(_namespace(folder)) == []
+    assert _processes_with(str(folder)) == []  # each child's command line names its config in the run folder
 
 
 def test_in_process_run_and_table_output(tmp_path):
@@ -95,23 +100,21 @@ def _start_and_wait_for_children(tmp_path):
 
 def test_crashed_child_is_reported_with_exit_code_and_log_tail_and_the_other_is_ended(tmp_path):
     proc, folder = _start_and_wait_for_children(tmp_path)
-    ns = _namespace(folder)
-    (companion,) = [pid for pid in _processes_with(ns) if "companion.daemon" in Path(f"/proc/{pid}/cmdline").read_text()]
+    (companion,) = [pid for pid in _processes_with(str(folder)) if "companion.daemon" in Path(f"/proc/{pid}/cmdline").read_text()]
     os.kill(companion, signal.SIGKILL)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 1
     assert "ibvs-companion exited with code -9" in err and "event=state" in err
-    assert _processes_with(ns) == []
+    assert _processes_with(str(folder)) == []
 
 
 def test_ctrl_c_ends_every_child(tmp_path):
     proc, folder = _start_and_wait_for_children(tmp_path)
-    ns = _namespace(folder)
-    assert len(_processes_with(ns)) == 2
+    assert len(_processes_with(str(folder))) == 2
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert _processes_with(ns) == []
+    assert _processes_with(str(folder)) == []
 
 
 def test_bad_case_file_exits_2_with_the_reason(tmp_path):

@@ -5,6 +5,8 @@ import pytest
 
 from tests.sitl_run import errors_after_release, sitl
 
+pytestmark = pytest.mark.process
+
 RUN_S = 22.0  # sim seconds after release
 
 
@@ -42,7 +44,7 @@ def test_case1_torque_mode_converges_and_matches_rates_mode(rates_run):
     assert np.allclose(t_r[:n], t_t[:n])
     difference = np.linalg.norm(p_r[:n] - p_t[:n], axis=1).max()
     print(f"largest rates-vs-torque position difference: {difference:.2e} m")
-    assert difference < 1e-3
+    assert difference < 1e-6  # measured 3.7e-8 m: float32 setpoints, the rate loop inverted exactly
 
 
 @pytest.mark.parametrize("encoding", ["jpeg", "ros2"])
@@ -57,7 +59,7 @@ def test_case1_level_mode_with_realistic_drag_through_ibvs_sitl(tmp_path):
 
     from tests.conftest import CASES
 
-    proc = subprocess.run([sys.executable, "-m", "sitl_plant.ibvs_sitl", "run", str(CASES / "case1-level.toml"), "--json",
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(CASES / "case1-level.toml"), "--json",
                            "--duration", "20", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)

@@ -1,5 +1,6 @@
 """Fault injection on the two-process SITL: camera stall, SIGTERM mid-flight, flight-controller restart."""
 
+import pytest
 import signal
 import time
 
@@ -8,6 +9,8 @@ import numpy as np
 from companion.mavlink_io import mavutil
 from tests.processes import Process, hello, wait_for
 from tests.sitl_run import errors_after_release, sitl
+
+pytestmark = pytest.mark.process
 
 mav = mavutil.mavlink
 AUTO_LAND = (4 << 16) | (6 << 24)

@@ -10,6 +10,7 @@ import sys
 import threading
 import time
 
+from companion import topics
 from companion.detection import BlobDetector
 from companion.image_wire import CameraInfo, FrameError, decode_frame
 from companion.zenoh_session import open_session
@@ -33,8 +34,8 @@ def main() -> int:
         info.update(json.loads(sample.payload.to_bytes()))
 
     with open_session("peer", connect=[endpoint]) as session:
-        session.declare_subscriber(f"{ns}/camera/image", on_image)
-        session.declare_subscriber(f"{ns}/camera/info", on_info)
+        session.declare_subscriber(topics.camera_image(ns), on_image)
+        session.declare_subscriber(topics.camera_info(ns), on_info)
         deadline = time.monotonic() + 20.0
         while not frames and time.monotonic() < deadline:
             time.sleep(0.01)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.rotations import quat_from_euler
+from companion.frames import quat_from_euler
 from sitl_plant.camera import PinholeCamera
 
 CAM = PinholeCamera(fx_px=133.0, fy_px=133.0, cx_px=160.0, cy_px=120.0, width_px=320, height_px=240)
@@ -55,7 +55,7 @@ def test_noise_needs_a_seeded_rng_and_is_reproducible():
 
 
 def test_figure_tracks_points_across_frames_whatever_their_order():
-    from sitl_plant.figure import track_points
+    from ibvs_sitl.figure import track_points
 
     base = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
     frames = np.array([base + 0.01 * k for k in range(5)])

@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from companion.rotations import quat_from_euler
+from companion.frames import quat_from_euler
 from sitl_plant.config import load_plant_config
 from sitl_plant.flight_controller import FlightController, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant
@@ -63,12 +63,13 @@ def test_rate_loop_is_exactly_invertible():
     np.testing.assert_allclose(fc.rate_loop(rate_sp, gyro), torque, atol=1e-15)
 
 
-def test_torque_setpoint_maps_frd_normalized_to_flu_newton_metres():
+def test_torque_setpoint_is_normalized_flu_scaled_to_newton_metres():
+    # the MAVLink adapter turns SET_ACTUATOR_CONTROL_TARGET's FRD controls into this FLU setpoint
     fc = FlightController()
     t = _stream(fc, 0.0, 1.2)
     fc.request_mode(Mode.OFFBOARD, t, LEVEL)
     fc.request_arm(True, force=False, landed=True)
-    fc.on_setpoint(TorqueSetpoint(np.array([0.5, 0.25, -0.5]), 0.5), t)
+    fc.on_setpoint(TorqueSetpoint(np.array([0.5, -0.25, 0.5]), 0.5), t)
     thrust, torque = fc.update(t, LEVEL, np.zeros(3), np.zeros(3), 0.001)
     assert thrust == pytest.approx(0.5 * fc.params.thrust_max_n)
     mx = fc.params.torque_max_nm

@@ -9,8 +9,10 @@ import pytest
 from companion.mavlink_io import mavutil
 from tests.processes import free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
 
+pytestmark = pytest.mark.process
+
 mav = mavutil.mavlink
-HOVER_CASE = str(Path(__file__).parent / "cases" / "hover1m.toml")
+HOVER_CASE = str(Path(__file__).parents[1] / "cases" / "hover1m.toml")
 OFFBOARD = (6 << 16)
 AUTO_LAND = (4 << 16) | (6 << 24)
 STABILIZED = (7 << 16)
@@ -205,8 +207,8 @@ def test_mavlink_frd_ned_telemetry_converts_back_to_the_ground_truth(plant):
     """ATTITUDE_QUATERNION / LOCAL_POSITION_NED through companion.mavlink_frames = the case's start pose."""
     import numpy as np
 
-    from companion.mavlink_frames import ned_to_enu, quat_ned_frd_to_enu_flu
-    from sitl_plant.case import load_case
+    from companion.frames import ned_to_enu, quat_ned_frd_to_enu_flu
+    from ibvs_sitl.case import load_case
 
     link, _ = plant
     start = load_case(HOVER_CASE).start

@@ -9,30 +9,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl_plant.case import load_case
+from ibvs_sitl.case import load_case
 from sitl_plant.mavlink_server import PARAMS
 from tests.processes import free_port, free_tcp_port, plant_args, running
 
-HOVER_CASE = Path(__file__).parent / "cases" / "hover1m.toml"
-FRAME_PEER = Path(__file__).parent / "peers" / "frame_subscriber.py"
+pytestmark = pytest.mark.process
+
+HOVER_CASE = Path(__file__).parents[1] / "cases" / "hover1m.toml"
+FRAME_PEER = Path(__file__).parents[1] / "peers" / "frame_subscriber.py"
 
 
-@pytest.fixture(scope="session")
-def mavproxy_path(tmp_path_factory):
-    """MAVProxy installed with --no-deps into a private folder (its full deps replace headless OpenCV)."""
-    target = tmp_path_factory.mktemp("mavproxy")
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), "mavproxy", "pyserial"],
-                   check=True, timeout=300)
-    return target
-
-
-def test_mavproxy_connects_and_sees_the_vehicle_online(mavproxy_path, tmp_path):
+def test_mavproxy_connects_and_sees_the_vehicle_online(tmp_path):
+    # MAVProxy comes with the test extra (pyproject.toml: mavproxy 1.8.74, whose dependencies leave
+    # headless OpenCV alone)
+    pytest.importorskip("MAVProxy", reason="MAVProxy is in the test extra: pip install -e '.[test]'")
     port = free_port()
     wanted = ["Detected vehicle 1:1", "online system 1", "Mode STABILIZED", f"Received {len(PARAMS)} parameters"]
     mavproxy = [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{port}", "--daemon",
                 "--non-interactive", "--nowait", "--default-modules=link,param,mode", "--cmd=set heartbeat 1"]
     with running(plant_args(port, free_tcp_port())):
-        with running(mavproxy, cwd=tmp_path, env={"PYTHONPATH": str(mavproxy_path), "HOME": str(tmp_path)}) as gcs:
+        with running(mavproxy, cwd=tmp_path, env={"HOME": str(tmp_path)}) as gcs:
             deadline = time.monotonic() + 30.0
             while time.monotonic() < deadline and not all(w in gcs.output() for w in wanted):
                 time.sleep(0.2)

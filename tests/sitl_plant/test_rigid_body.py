@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.rotations import quat_from_euler, quat_to_matrix, tilt_of
+from companion.frames import quat_from_euler, quat_to_matrix, tilt_of
 from sitl_plant.imu import Imu, ImuNoise
 from sitl_plant.mixer import Mixer, RotorLimits
 from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, energy, specific_force, step
@@ -141,7 +141,7 @@ def test_imu_noise_is_seeded_and_unbiased_without_bias():
 
 
 def test_gravity_direction_matches_rotation_matrix():
-    from companion.rotations import gravity_direction
+    from companion.frames import gravity_direction
 
     q = quat_from_euler(0.3, -0.4, 1.0)
     np.testing.assert_allclose(gravity_direction(q), quat_to_matrix(q).T @ [0, 0, -1.0], atol=1e-15)
