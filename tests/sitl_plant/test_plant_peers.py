@@ -21,8 +21,7 @@ FRAME_PEER = Path(__file__).parents[1] / "peers" / "frame_subscriber.py"
 
 def test_mavproxy_connects_and_sees_the_vehicle_online(tmp_path):
     # MAVProxy comes with the test extra (pyproject.toml: mavproxy 1.8.74, whose dependencies leave
-    # headless OpenCV alone)
-    pytest.importorskip("MAVProxy", reason="MAVProxy is in the test extra: pip install -e '.[test]'")
+    # headless OpenCV alone); without it this test fails: it is a declared dependency, never skipped
     port = free_port()
     wanted = ["Detected vehicle 1:1", "online system 1", "Mode STABILIZED", f"Received {len(PARAMS)} parameters"]
     mavproxy = [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpout:127.0.0.1:{port}", "--daemon",
