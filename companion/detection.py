@@ -61,17 +61,15 @@ class BlobDetector:
 
 
 @dataclass(frozen=True)
-class DetectionConfig:
-    """Blob detection: the landmark count a frame must show, grey threshold, blob area bounds (px)."""
+class DetectionConfig(BlobDetector):
+    """The ``[detection]`` table: the detector's settings and the landmark count a frame must show."""
 
     point_count: int = 4
-    threshold: int = 170
-    min_area_px: int = 1
-    max_area_px: int = 20000
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.point_count < 3:
             raise ValueError("point_count must be >= 3")
 
     def detector(self) -> BlobDetector:
-        return BlobDetector(self.threshold, self.min_area_px, self.max_area_px)
+        return BlobDetector(self.threshold, self.min_area_px, self.max_area_px, self.grow_px)
