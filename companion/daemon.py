@@ -38,7 +38,7 @@ from companion.config import CompanionConfig, load_companion_config
 from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, MavlinkFcuLink
 from companion.image_wire import CameraInfo, FrameError, decode_frame
-from companion.logs import LOG_LEVELS, OnceLog, configure_logging, log_event
+from companion.logs import LOG_LEVELS, OnceLog, configure_logging, log_event, reason_key
 from companion.mavlink_io import load_signing_key
 from companion.teach import teach
 from companion.tomlconfig import ConfigError
@@ -69,7 +69,7 @@ class FeatureStore:
         with self._cond:
             if isinstance(result, Rejected):
                 self.last_rejected = True
-                self.once(f"frame_{result.reason.split(':')[0].replace(' ', '_')}", result.reason, "frame_rejected")
+                self.once(reason_key(result.reason, "frame_"), result.reason, "frame_rejected")
             else:
                 self.latest, self.last_rejected = result, False
                 self.used += 1
@@ -160,7 +160,7 @@ class Companion:
             log_event(log, "ack", what=event.request, result=event.result)
             self.step.supervisor.on_ack(event.request, event.accepted, 0.0)
         elif isinstance(event, BadInput):
-            self.once(f"bad_fcu_input_{event.reason.split(':')[0].replace(' ', '_')[:40]}", event.reason)
+            self.once(reason_key(event.reason, "bad_fcu_input_"), event.reason)
 
     def _control(self, link: FcuLink, imu: ImuSample) -> None:
         c = self.config.clock

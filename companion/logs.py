@@ -13,7 +13,7 @@ import logging
 import sys
 from collections import Counter
 
-__all__ = ["logfmt_value", "log_event", "OnceLog", "configure_logging", "LOG_LEVELS"]
+__all__ = ["logfmt_value", "log_event", "reason_key", "OnceLog", "configure_logging", "LOG_LEVELS"]
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -30,6 +30,11 @@ def log_event(logger: logging.Logger, event: str, level: int = logging.INFO, **f
     """One greppable line: ``event=NAME key=value ...``."""
     parts = [f"event={event}"] + [f"{k}={logfmt_value(v)}" for k, v in fields.items()]
     logger.log(level, " ".join(parts))
+
+
+def reason_key(reason: str, prefix: str = "") -> str:
+    """The counting key of a reason: its text before any ``:``, spaces as ``_`` (``"bad CRC: ..."`` -> ``bad_CRC``)."""
+    return prefix + reason.split(":")[0].strip().replace(" ", "_")[:40]
 
 
 class OnceLog:

@@ -85,6 +85,11 @@ class Case:
     source: str = field(default="", compare=False)
 
     @property
+    def world(self) -> World:
+        """The plant's side of the case: vehicle, rotors, camera, sensing, landmarks, start pose."""
+        return World(self.vehicle, self.rotors, self.camera, self.sensing, self.landmarks, self.start)
+
+    @property
     def controller_mode(self) -> str:
         """``paper`` (eq. 56 as published, corrected) or ``level`` (companion.level)."""
         return "level" if self.level.enabled else "paper"

@@ -17,7 +17,7 @@ from pathlib import Path
 from companion.config import CompanionConfig, load_companion_config
 from ibvs_sitl.case import Case
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
-from sitl_plant.config import PlantConfig, load_plant_config
+from sitl_plant.config import PlantConfig, load_plant_config, with_world
 from sitl_plant.world import Scenario
 
 __all__ = ["plant_config_for", "companion_config_for"]
@@ -25,13 +25,9 @@ __all__ = ["plant_config_for", "companion_config_for"]
 
 def plant_config_for(case: Case, base: Path = SITL_PLANT, realtime: bool = False) -> PlantConfig:
     """The plant config of ``case``: ``base`` with the case's world, start pose, name and seed."""
-    config = load_plant_config(base)
-    config = dc.replace(config, vehicle=case.vehicle, rotors=case.rotors, camera=case.camera, sensing=case.sensing,
-                        landmarks=case.landmarks, start=case.start, scenario=Scenario(case.info.name, case.info.seed))
-    config = dc.replace(config, clock=dc.replace(config.clock, step_s=case.timing.control_period_s,
-                                                 mode="realtime" if realtime else config.clock.mode))
-    fc = dc.replace(config.flight_controller, mass_kg=case.vehicle.mass_kg, gravity_m_s2=case.vehicle.gravity_m_s2)
-    return dc.replace(config, flight_controller=fc)
+    config = with_world(load_plant_config(base), case.world, Scenario(case.info.name, case.info.seed))
+    return dc.replace(config, clock=dc.replace(config.clock, step_s=case.timing.control_period_s,
+                                               mode="realtime" if realtime else config.clock.mode))
 
 
 def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: str = "rates",

@@ -27,7 +27,7 @@ from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
-__all__ = ["Telemetry", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config"]
+__all__ = ["Telemetry", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world"]
 
 
 @dataclass(frozen=True)
@@ -141,8 +141,14 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
     config = PlantConfig(**values)
     if case_path:
         case = load_toml_with_base(case_path, "case")
-        world, scenario = World.from_case(case), World.scenario_of_case(case)
-        config = dataclasses.replace(config, vehicle=world.vehicle, rotors=world.rotors, camera=world.camera,
-                                     sensing=world.sensing, landmarks=world.landmarks, start=world.start, scenario=scenario)
-    fc = dataclasses.replace(config.flight_controller, mass_kg=config.vehicle.mass_kg, gravity_m_s2=config.vehicle.gravity_m_s2)
-    return dataclasses.replace(config, flight_controller=fc)
+        return with_world(config, World.from_case(case), World.scenario_of_case(case))
+    return with_world(config, World(config.vehicle, config.rotors, config.camera, config.sensing, config.landmarks, config.start),
+                      config.scenario)
+
+
+def with_world(config: PlantConfig, world: World, scenario: Scenario) -> PlantConfig:
+    """``config`` flying ``world`` (its tables and start pose replace the config's); the emulated
+    flight controller's mass and gravity follow the vehicle's."""
+    fc = dataclasses.replace(config.flight_controller, mass_kg=world.vehicle.mass_kg, gravity_m_s2=world.vehicle.gravity_m_s2)
+    return dataclasses.replace(config, vehicle=world.vehicle, rotors=world.rotors, camera=world.camera, sensing=world.sensing,
+                               landmarks=world.landmarks, start=world.start, scenario=scenario, flight_controller=fc)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
-from companion.logs import OnceLog
+from companion.logs import OnceLog, reason_key
 from companion.mavlink_io import mavutil, open_link, px4_custom_mode
 from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant
@@ -169,7 +169,7 @@ class MavlinkServer:
         return count
 
     def _reject(self, reason: str) -> None:
-        self.rejected(reason.split(":")[0].replace(" ", "_"), reason, "rejected_input")
+        self.rejected(reason_key(reason), reason, "rejected_input")
 
     def _handle(self, link, msg) -> None:
         kind = msg.get_type()
