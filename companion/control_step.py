@@ -180,20 +180,25 @@ class ControlStep:
             self._rejected = False
             new_features, problem = self._take_frame(latest, y, t_us)
         decision = self.supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
-        result = dict(output=decision.output, requests=decision.requests, transitions=tuple(self.supervisor.drain_transitions()),
-                      new_features=new_features, problem=problem)
-        if decision.output == "none":
-            return StepResult(**result)
+        command = None
+        if decision.output != "none":
+            command, problem = self._command(decision.output, imu, y, problem)
+        return StepResult(decision.output, command, decision.requests, tuple(self.supervisor.drain_transitions()),
+                          new_features, problem)
+
+    def _command(self, output: str, imu: ImuSample, y: np.ndarray | None,
+                 problem: tuple[str, str] | None) -> tuple[RateCommand | TorqueCommand | None, tuple[str, str] | None]:
+        """Eq. 56 on the newest view (``hold``: on ``s*``), mapped to a setpoint; or None and why not."""
         if y is None or self._view is None:
-            return StepResult(**{**result, "problem": ("no_attitude", "no attitude or features yet: nothing sent")})
+            return None, ("no_attitude", "no attitude or features yet: nothing sent")
         s, P = self._view.s, self._view.jacobian
         if self.config.level.enabled:
             P = level_jacobian(P, y)
-        if decision.output == "hold":
+        if output == "hold":
             s = self.s_star
         gyro = np.asarray(imu.gyro_flu_rad_s, dtype=float)
         out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
-        if not (math.isfinite(out.thrust_n) and np.all(np.isfinite(out.torque_nm)) and np.all(np.isfinite(gyro))):
-            return StepResult(**{**result, "problem": ("nan_output", "non-finite controller input or output: nothing sent")})
-        self.counts[f"output_{decision.output}"] += 1
-        return StepResult(**{**result, "command": self.mapper.map(out.thrust_n, out.torque_nm, gyro)})
+        if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro.tolist()))):
+            return None, ("nan_output", "non-finite controller input or output: nothing sent")
+        self.counts[f"output_{output}"] += 1
+        return self.mapper.map(out.thrust_n, out.torque_nm, gyro), problem

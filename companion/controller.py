@@ -97,25 +97,26 @@ def virtual_spring_control(
 
     At ``s = s*``, level and at rest it returns ``(m g, 0)``.
     """
-    ds = feature_error(s, s_star)
-    P = jacobian
+    dx, dy, da, dalpha = feature_error(s, s_star).tolist()
+    P = jacobian.tolist() if isinstance(jacobian, np.ndarray) else [list(row) for row in jacobian]
     yx, yy, yz = (float(v) for v in gravity_dir_flu)
     m_g = gains.mass_kg * gains.gravity_m_s2
-    kv_ds_v = np.array([gains.k_v[0] * ds[2], gains.k_v[1] * ds[3]])
+    kv_a, kv_alpha = gains.k_v[0] * da, gains.k_v[1] * dalpha  # K_v ds_v
 
     cos_tilt = max(-yz, _MIN_COS_TILT)
-    thrust = -float(P[2:4, 2] @ kv_ds_v) + m_g / cos_tilt
+    thrust = -(P[2][2] * kv_a + P[3][2] * kv_alpha) + m_g / cos_tilt
 
-    # H_h = m g P_sh1 diag(1, 1, 1 + 1/(e^T y)^2) [y]x, written out (no np.cross / skew alloc).
-    skew_y = np.array([[0.0, -yz, yy], [yz, 0.0, -yx], [-yy, yx, 0.0]])
-    weight = np.array([1.0, 1.0, 1.0 + 1.0 / (cos_tilt * cos_tilt)])
-    h_h = m_g * (P[0:2, 0:3] * weight) @ skew_y
-    spring = np.asarray(gains.k_spring) * np.array([yx, yy, yz + 1.0])
-
-    torque = (
-        -P[2:4, 3:6].T @ kv_ds_v
-        - h_h.T @ ds[0:2]
-        + skew_y @ spring
-        - gains.gamma * np.asarray(omega_flu_rad_s, dtype=float)
-    )
+    # H_h = m g P_sh1 diag(1, 1, 1 + 1/(e^T y)^2) [y]x, in plain floats (3-vector numpy costs more
+    # than the arithmetic here); [y]x = [[0, -yz, yy], [yz, 0, -yx], [-yy, yx, 0]]
+    weight_z = 1.0 + 1.0 / (cos_tilt * cos_tilt)
+    rows = [(P[i][0], P[i][1], P[i][2] * weight_z) for i in (0, 1)]
+    h_h = [(m_g * (yz * b - yy * c), m_g * (-yz * a + yx * c), m_g * (yy * a - yx * b)) for a, b, c in rows]
+    kx, ky, kz = gains.k_spring
+    sx, sy, sz = kx * yx, ky * yy, kz * (yz + 1.0)  # K (y - e_g)
+    spring = (-yz * sy + yy * sz, yz * sx - yx * sz, -yy * sx + yx * sy)  # [y]x K (y - e_g)
+    wx, wy, wz = (float(v) for v in omega_flu_rad_s)
+    torque = np.array([
+        -(P[2][3 + j] * kv_a + P[3][3 + j] * kv_alpha) - (h_h[0][j] * dx + h_h[1][j] * dy) + spring[j] - gains.gamma * w
+        for j, w in enumerate((wx, wy, wz))
+    ])
     return ControlOutput(thrust_n=thrust, torque_nm=torque)

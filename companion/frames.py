@@ -112,13 +112,23 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     Uses the exact exponential map, so a constant rate about one axis is
     integrated without error; the result is renormalised.
     """
-    rate = math.sqrt(float(omega_flu @ omega_flu))
+    wx, wy, wz = (float(v) for v in omega_flu)
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     angle = rate * dt_s
     if angle < 1e-12:
-        dq = np.array([1.0, 0.5 * dt_s * omega_flu[0], 0.5 * dt_s * omega_flu[1], 0.5 * dt_s * omega_flu[2]])
+        dw, dx, dy, dz = 1.0, 0.5 * dt_s * wx, 0.5 * dt_s * wy, 0.5 * dt_s * wz
     else:
-        dq = quat_from_axis_angle(omega_flu / rate, angle)
-    return quat_normalize(quat_multiply(q, dq))
+        sin_half = math.sin(0.5 * angle) / rate
+        dw, dx, dy, dz = math.cos(0.5 * angle), sin_half * wx, sin_half * wy, sin_half * wz
+    pw, px, py, pz = (float(v) for v in q)
+    w = pw * dw - px * dx - py * dy - pz * dz
+    x = pw * dx + px * dw + py * dz - pz * dy
+    y = pw * dy - px * dz + py * dw + pz * dx
+    z = pw * dz + px * dy - py * dx + pz * dw
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        n = -n
+    return np.array([w / n, x / n, y / n, z / n])
 
 
 def yaw_of(q: np.ndarray) -> float:

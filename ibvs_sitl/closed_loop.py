@@ -22,6 +22,7 @@ Deterministic for a given case.
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import numpy as np
@@ -73,25 +74,26 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
     t0_us: int | None = None
     end_us = None
     while end_us is None or plant.time_us < end_us:
+        now_us, now_s = plant.time_us, plant.time_s
         if plant.frame_due():
             pixels = camera.observe(landmarks, plant.state.position_m, plant.state.quat, case.sensing.noise_px, rng)
             if t0_us is not None:
                 taken += 1
             if np.all(camera.in_view(pixels)):
-                latest, rejected, version = PointMeasurement(camera.to_normalized(pixels), plant.time_us * 1000), False, version + 1
+                latest, rejected, version = PointMeasurement(camera.to_normalized(pixels), now_us * 1000), False, version + 1
             else:
                 rejected = True
                 dropped += t0_us is not None
-        control.supervisor.on_fcu_heartbeat(plant.time_s)  # an in-process FC never goes silent
-        imu = ImuSample(plant.time_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
+        control.supervisor.on_fcu_heartbeat(now_s)  # an in-process FC never goes silent
+        imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
         result = control.step(imu, plant.state.quat, latest, rejected, version)
         for what in result.requests:
-            control.supervisor.on_ack(what, _request(plant, what), plant.time_s)
+            control.supervisor.on_ack(what, _request(plant, what), now_s)
         if result.new_features is not None and t0_us is not None:
-            img_t.append((plant.time_us - t0_us) * 1e-6)
+            img_t.append((now_us - t0_us) * 1e-6)
             img_pts.append(result.new_features.points)
         if result.command is not None:
-            plant.fc.on_setpoint(_setpoint(result.command), plant.time_s)
+            plant.fc.on_setpoint(_setpoint(result.command), now_s)
         saturated_before = plant.saturated_steps
         plant.advance()
         if t0_us is None:
@@ -112,8 +114,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             rec["torque"].append(plant.last_torque_nm)
             rec["sat"].append(plant.saturated_steps > saturated_before)
         done += 1
-        p = plant.state.position_m
-        if not np.all(np.isfinite(p)) or abs(p).max() > 1e3:
+        if not all(math.isfinite(v) and abs(v) <= 1e3 for v in plant.state.position_m.tolist()):
             diverged = True
             break
         if progress is not None and k % 1000 == 0:

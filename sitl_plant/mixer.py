@@ -49,8 +49,10 @@ class Mixer:
         """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
         wrench = np.array([thrust_n, torque_nm[0], torque_nm[1], torque_nm[2]])
         demanded = self._inverse @ wrench
-        clamped = np.clip(demanded, self.limits.min_n, self.limits.max_n)
-        return clamped, bool(np.any(clamped != demanded))
+        lo, hi = self.limits.min_n, self.limits.max_n
+        if lo <= min(demanded.tolist()) and max(demanded.tolist()) <= hi:
+            return demanded, False
+        return np.clip(demanded, lo, hi), True
 
     def wrench(self, rotor_thrusts_n: np.ndarray) -> tuple[float, np.ndarray]:
         """Collective thrust (N) and torque (N m, FLU) of the given rotor thrusts."""
@@ -60,6 +62,8 @@ class Mixer:
     def realise(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[float, np.ndarray, bool]:
         """The wrench the rotors actually produce for a demand, and the saturation flag."""
         rotors, saturated = self.rotor_thrusts(thrust_n, torque_nm)
+        if not saturated:  # the demand itself, without the round trip's rounding
+            return float(thrust_n), np.array(torque_nm, dtype=float), False
         thrust, torque = self.wrench(rotors)
         return thrust, torque, saturated
 

@@ -44,7 +44,8 @@ class Plant:
         render = config.render
         if config.sensing.noise_px > 0:  # a case's point noise, drawn into the frames
             render = dataclasses.replace(render, point_noise_px=config.sensing.noise_px)
-        self.renderer = Renderer(config.camera, config.landmarks.array, render)
+        self._render_settings = render
+        self._renderer: Renderer | None = None  # built on the first frame: the in-process loop never renders
         gear = config.ground.gear_height_m
         if config.start is None:
             self.state = RigidBodyState.at_rest((0.0, 0.0, gear))
@@ -78,6 +79,13 @@ class Plant:
 
     def _rest_specific_force(self) -> np.ndarray:
         return -self.config.vehicle.gravity_m_s2 * gravity_direction(self.state.quat)
+
+    @property
+    def renderer(self) -> Renderer:
+        """The camera's renderer (its ground texture takes ~0.1 s to make, so only when first needed)."""
+        if self._renderer is None:
+            self._renderer = Renderer(self.config.camera, self.config.landmarks.array, self._render_settings)
+        return self._renderer
 
     def frame_due(self) -> bool:
         """A frame is taken every image period, except during an injected camera stall."""

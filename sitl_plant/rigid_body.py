@@ -20,11 +20,12 @@ fall and a constant-torque spin-up are integrated exactly.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import quat_integrate, quat_to_matrix
+from companion.frames import quat_integrate
 
 __all__ = ["RigidBodyParams", "RigidBodyState", "step", "specific_force", "energy"]
 
@@ -65,12 +66,20 @@ class RigidBodyState:
         )
 
 
-def _implicit_quadratic_drag(c: np.ndarray, beta: np.ndarray) -> np.ndarray:
-    """Solve ``u + beta |u| u = c`` per component (beta >= 0): implicit Euler of quadratic drag."""
-    mag = np.abs(c)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(beta > 0, (np.sqrt(1.0 + 4.0 * beta * mag) - 1.0) / (2.0 * beta), mag)
-    return np.sign(c) * u
+def _implicit_quadratic_drag(c: float, beta: float) -> float:
+    """Solve ``u + beta |u| u = c`` for one axis (beta >= 0): implicit Euler of quadratic drag."""
+    if beta <= 0.0:
+        return c
+    u = (math.sqrt(1.0 + 4.0 * beta * abs(c)) - 1.0) / (2.0 * beta)
+    return math.copysign(u, c)
+
+
+def _rotation(q: np.ndarray) -> tuple[float, ...]:
+    """Row-major entries of R(q) (body FLU -> world) as floats: plain arithmetic beats 3x3 numpy here."""
+    w, x, y, z = q.tolist()
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
 def step(
@@ -81,23 +90,29 @@ def step(
     dt_s: float,
 ) -> RigidBodyState:
     """Advance ``state`` by ``dt_s`` under constant thrust (N) and torque (N m, FLU)."""
-    R = quat_to_matrix(state.quat)
-    m = params.mass_kg
-    inertia = np.asarray(params.inertia_kg_m2)
-
-    accel_world = R[:, 2] * (thrust_n / m)
-    accel_world[2] -= params.gravity_m_s2
-    v_pred_body = R.T @ (state.velocity_m_s + dt_s * accel_world)
-    v_body = _implicit_quadratic_drag(v_pred_body, np.full(3, dt_s * params.d1_kg_m / m))
-    velocity = R @ v_body
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(state.quat)
+    m, g = params.mass_kg, params.gravity_m_s2
+    vx, vy, vz = state.velocity_m_s.tolist()
+    a = thrust_n / m
+    # predicted world velocity, into the body frame, implicit drag there, back to the world
+    px, py, pz = vx + dt_s * r02 * a, vy + dt_s * r12 * a, vz + dt_s * (r22 * a - g)
+    beta = dt_s * params.d1_kg_m / m
+    ux = _implicit_quadratic_drag(r00 * px + r10 * py + r20 * pz, beta)
+    uy = _implicit_quadratic_drag(r01 * px + r11 * py + r21 * pz, beta)
+    uz = _implicit_quadratic_drag(r02 * px + r12 * py + r22 * pz, beta)
+    velocity = np.array([r00 * ux + r01 * uy + r02 * uz, r10 * ux + r11 * uy + r12 * uz, r20 * ux + r21 * uy + r22 * uz])
     position = state.position_m + 0.5 * dt_s * (state.velocity_m_s + velocity)
 
-    w = state.omega_rad_s
-    iw = inertia * w
-    gyro = np.array([w[1] * iw[2] - w[2] * iw[1], w[2] * iw[0] - w[0] * iw[2], w[0] * iw[1] - w[1] * iw[0]])
-    w_pred = w + dt_s * (np.asarray(torque_nm, dtype=float) - gyro) / inertia
-    omega = _implicit_quadratic_drag(w_pred, dt_s * params.d2_kg_m2 / inertia)
-    quat = quat_integrate(state.quat, 0.5 * (w + omega), dt_s)
+    wx, wy, wz = state.omega_rad_s.tolist()
+    ix, iy, iz = params.inertia_kg_m2
+    tx, ty, tz = (float(v) for v in torque_nm)
+    # w x (I w), the gyroscopic torque; then implicit rotational drag per axis
+    gx, gy, gz = wy * iz * wz - wz * iy * wy, wz * ix * wx - wx * iz * wz, wx * iy * wy - wy * ix * wx
+    d2 = dt_s * params.d2_kg_m2
+    omega = np.array([_implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, d2 / ix),
+                      _implicit_quadratic_drag(wy + dt_s * (ty - gy) / iy, d2 / iy),
+                      _implicit_quadratic_drag(wz + dt_s * (tz - gz) / iz, d2 / iz)])
+    quat = quat_integrate(state.quat, 0.5 * (state.omega_rad_s + omega), dt_s)
     return RigidBodyState(position, velocity, quat, omega)
 
 
@@ -105,9 +120,10 @@ def specific_force(
     before: RigidBodyState, after: RigidBodyState, params: RigidBodyParams, dt_s: float
 ) -> np.ndarray:
     """Accelerometer specific force (m/s^2, body FLU of ``after``) over one step: R^T (a - g)."""
-    accel = (after.velocity_m_s - before.velocity_m_s) / dt_s
-    accel[2] += params.gravity_m_s2
-    return quat_to_matrix(after.quat).T @ accel
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(after.quat)
+    ax, ay, az = ((after.velocity_m_s - before.velocity_m_s) / dt_s).tolist()
+    az += params.gravity_m_s2
+    return np.array([r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az])
 
 
 def energy(state: RigidBodyState, params: RigidBodyParams) -> float:

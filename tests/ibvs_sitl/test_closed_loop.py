@@ -50,9 +50,10 @@ def test_printed_spring_k10_tips_over_from_point_b(case1):
 
 
 @pytest.mark.parametrize("k", [55.0, 100.0])
-def test_spring_above_m_g_a_n_converges_from_point_b(case1, k):
+def test_spring_above_m_g_a_n_converges_from_point_b(case1, case1_run, k):
     assert k > 0.9 * 9.81 * 5.5
-    run = simulate(_with_spring(case1, k))
+    # K = 100 I is Case 1's own spring: its run is the module's Case 1 run
+    run = case1_run if (k, k, k) == case1.controller.k_spring else simulate(_with_spring(case1, k))
     assert not run.diverged
     assert run.position_error_m[-1] <= 0.05
     assert run.tilt_rad.max() < 0.8
