@@ -37,6 +37,7 @@ from companion import __version__, topics
 from companion.config import CompanionConfig, load_companion_config
 from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, MavlinkFcuLink
+from companion.health import StatusFile
 from companion.image_wire import CameraInfo, FrameError, decode_frame
 from companion.logs import LOG_LEVELS, OnceLog, configure_logging, log_event, reason_key
 from companion.mavlink_io import load_signing_key
@@ -94,8 +95,9 @@ class FeatureStore:
 class Companion:
     """The daemon's shell around :class:`ControlStep`: camera callbacks, FCU events, the main loop."""
 
-    def __init__(self, config: CompanionConfig):
+    def __init__(self, config: CompanionConfig, status: StatusFile | None = None):
         self.config = config
+        self.status = status or StatusFile(None, "ibvs-companion")
         self.stop_requested = False
         self.once = OnceLog(log)
         self.store = FeatureStore(self.once)
@@ -218,6 +220,7 @@ class Companion:
                         self.report()
                     next_report = now + _REPORT_PERIOD_S
                 self.tick(link, now)
+                self.status.update(state=self.step.supervisor.state.value, setpoints_sent=self.setpoints_sent)
                 for event in link.receive(_RECEIVE_WAIT_S):
                     try:
                         self.handle(link, event, time.monotonic())
@@ -280,6 +283,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--target", help="taught target file (from 'teach')")
     parser.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
+    parser.add_argument("--log-file", help="also append the log lines to this file")
+    parser.add_argument("--status-file", help="rewritten about once a second: liveness for a container HEALTHCHECK")
     sub = parser.add_subparsers(dest="command")
     sub.add_parser("run", help="run the daemon (default)")
     t = sub.add_parser("teach", help="record the desired features s* from the current view")
@@ -304,7 +309,7 @@ def _overrides(args) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    configure_logging(args.log_level)
+    configure_logging(args.log_level, args.log_file)
     try:
         config = load_companion_config(args.config, overrides=_overrides(args))
         if config.mavlink.signing_key_file:
@@ -314,7 +319,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command == "teach":
         return teach(config, Path(args.out), args.frames, args.timeout)
-    companion = Companion(config)
+    companion = Companion(config, StatusFile(args.status_file, "ibvs-companion"))
 
     def on_signal(signum, frame):
         companion.stop_requested = True

@@ -55,11 +55,15 @@ class OnceLog:
         return sum(self.counts.values())
 
 
-def configure_logging(level_name: str) -> None:
-    """logfmt lines on stderr at ``level_name`` (one of :data:`LOG_LEVELS`, any case)."""
+def configure_logging(level_name: str, log_file: str | None = None) -> None:
+    """logfmt lines on stderr (and appended to ``log_file`` if given) at ``level_name`` (one of
+    :data:`LOG_LEVELS`, any case)."""
     level = level_name.upper()
     if level not in LOG_LEVELS:
         raise ValueError(f"log level must be one of {', '.join(LOG_LEVELS)}, got {level_name!r}")
-    logging.basicConfig(level=level, stream=sys.stderr, force=True,
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if log_file:
+        handlers.append(logging.FileHandler(log_file))
+    logging.basicConfig(level=level, handlers=handlers, force=True,
                         format="ts=%(asctime)s.%(msecs)03d level=%(levelname)s logger=%(name)s %(message)s",
                         datefmt="%Y-%m-%dT%H:%M:%S")

@@ -116,6 +116,15 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--out", default="runs", help="folder for the runs (default: runs/)")
     batch.add_argument("--report", help="report file (default: <out>/reproduction.md)")
     batch.add_argument("--duration", type=float, help="sim seconds per run (default: each case's)")
+    rec = sub.add_parser("record", help="the recorder of a run across containers (docker/compose.yaml)")
+    rec.add_argument("case", help="a shipped case's name or a case file")
+    rec.add_argument("dir", help="the run folder")
+    rec.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
+    rec.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
+    rec.add_argument("--plant-host", default="plant", help="the plant's host name (default: plant)")
+    rec.add_argument("--router-host", default="recorder", help="this container's host name (default: recorder)")
+    rec.add_argument("--status-file", help="liveness file for a container HEALTHCHECK")
+    rec.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
     sub.add_parser("cases", help="list the shipped cases")
     init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
     init.add_argument("dir", help="folder to create")
@@ -146,6 +155,13 @@ def main(argv: list[str] | None = None) -> int:
             return _list_cases()
         if args.command == "init":
             return _init(Path(args.dir))
+        if args.command == "record":
+            from ibvs_sitl.compose import record
+
+            summary = record(resolve_case(args.case), Path(args.dir), args.duration, args.status_file,
+                             args.plant_host, args.router_host, args.output_mode, args.realtime)
+            print(format_table(summary))
+            return 0
         if args.command == "batch":
             from ibvs_sitl.batch import run_batch
 

@@ -130,6 +130,54 @@ def write_run_folder(case: Case, run: Trajectory, summary: dict, folder: Path) -
     return folder
 
 
+def write_configs(case: Case, case_path: str | Path, plant, companion, folder: Path) -> tuple[Path, Path]:
+    """The two processes' complete config files in ``folder``: (plant.toml, companion.toml)."""
+    source = f"written by ibvs-sitl for {case.info.name} ({case_path}); every key is the process's whole configuration"
+    paths = folder / "plant.toml", folder / "companion.toml"
+    paths[0].write_text(to_toml(plant, f"sitl-plant config {source}"))
+    paths[1].write_text(to_toml(companion, f"ibvs-companion config {source}"))
+    return paths
+
+
+def observe(session, namespace: str) -> Observer:
+    """An :class:`Observer` of the run's truth, features and events on ``session``."""
+    obs = Observer()
+    session.declare_subscriber(topics.truth_pose(namespace), obs.subscriber(obs.truth))
+    session.declare_subscriber(topics.companion_features(namespace), obs.subscriber(obs.features))
+    session.declare_subscriber(topics.plant_events(namespace), obs.subscriber(obs.events))
+    return obs
+
+
+def wait_for_run(obs: Observer, duration_s: float, started: float, check: Callable[[], None] = lambda: None,
+                 progress: Callable[[float, float, float], None] | None = None,
+                 start_timeout_s: float = _START_TIMEOUT_S) -> tuple[float, float]:
+    """Wait for the release, then ``duration_s`` of sim time; returns (release sim time s, wall s since).
+    ``check`` raises when a process died; no release within ``start_timeout_s`` raises ChildFailed."""
+    t0 = None
+    while True:
+        check()
+        if t0 is None:
+            t0 = obs.release_time_s()
+            if t0 is None and time.perf_counter() - started > start_timeout_s:
+                raise ChildFailed("ibvs-companion", None, f"no release (armed in OFFBOARD) within {start_timeout_s:g} s")
+            released_at = time.perf_counter()
+        elif obs.latest_time_s() >= t0 + duration_s:
+            return t0, time.perf_counter() - released_at
+        elif progress is not None:
+            sim = max(obs.latest_time_s() - t0, 0.0)
+            progress(sim, duration_s, sim / max(time.perf_counter() - released_at, 1e-9))
+        time.sleep(0.05)
+
+
+def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: float, output_mode: str, folder: Path) -> dict:
+    """The run's trajectory from the observer, its summary, and the run folder's files."""
+    run, extra = _trajectory(case, obs, t0, t0 + duration_s)
+    summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode)
+    summary["failsafe_events"] = extra["failsafe_events"]
+    write_run_folder(case, run, summary, folder)
+    return summary
+
+
 def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
              progress: Callable[[float, float, float], None] | None = None) -> tuple[dict, Path]:
     """Fly ``case_path`` with two processes; returns (summary, run folder). Raises ChildFailed."""
@@ -158,20 +206,20 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         observer_conf = {"mode": "peer", "connect": [endpoint], "listen": [observer_endpoint]}
     plant = dc.replace(plant, zenoh=dc.replace(plant_zenoh, namespace=namespace))
     companion = dc.replace(companion, zenoh=dc.replace(companion_zenoh, namespace=namespace))
-    source = f"written by ibvs-sitl for {case.info.name} ({case_path}); every key is the process's whole configuration"
-    (folder / "plant.toml").write_text(to_toml(plant, f"sitl-plant config {source}"))
-    (folder / "companion.toml").write_text(to_toml(companion, f"ibvs-companion config {source}"))
+    plant_path, companion_path = write_configs(case, case_path, plant, companion, folder)
     py = sys.executable
-    plant_args = [py, "-m", "sitl_plant.server", "--config", str(folder / "plant.toml")]
-    companion_args = [py, "-m", "companion.daemon", "--config", str(folder / "companion.toml")]
-    obs = Observer()
+    plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path)]
+    companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path)]
     children: list[ChildProcess] = []
     started = time.perf_counter()
+
+    def check() -> None:
+        for child in children:
+            child.check()
+
     try:
         with open_session(**observer_conf) as session:
-            session.declare_subscriber(topics.truth_pose(namespace), obs.subscriber(obs.truth))
-            session.declare_subscriber(topics.companion_features(namespace), obs.subscriber(obs.features))
-            session.declare_subscriber(topics.plant_events(namespace), obs.subscriber(obs.events))
+            obs = observe(session, namespace)
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:
@@ -180,30 +228,15 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
                     raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n" + children[0].tail())
                 time.sleep(0.02)
             children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log"))
-            t0 = None
-            while True:
-                for child in children:
-                    child.check()
-                if t0 is None:
-                    t0 = obs.release_time_s()
-                    if t0 is None and time.perf_counter() - started > _START_TIMEOUT_S:
-                        raise ChildFailed("ibvs-companion", None, "no release (armed in OFFBOARD) within "
-                                          f"{_START_TIMEOUT_S:g} s\n" + children[1].tail())
-                    released_at = time.perf_counter()
-                elif obs.latest_time_s() >= t0 + duration:
-                    break
-                elif progress is not None:
-                    sim = max(obs.latest_time_s() - t0, 0.0)
-                    progress(sim, duration, sim / max(time.perf_counter() - released_at, 1e-9))
-                time.sleep(0.05)
-            wall = time.perf_counter() - released_at
+            try:
+                t0, wall = wait_for_run(obs, duration, started, check, progress)
+            except ChildFailed as exc:
+                if exc.code is not None:
+                    raise
+                raise ChildFailed("ibvs-companion", None, f"{exc.tail}\n{children[1].tail()}") from None
             for child in reversed(children):
                 child.stop()
     finally:
         for child in reversed(children):
             child.stop()
-    run, extra = _trajectory(case, obs, t0, t0 + duration)
-    summary = summarize(run, case.info.name, wall, options.output_mode, case.controller_mode)
-    summary["failsafe_events"] = extra["failsafe_events"]
-    write_run_folder(case, run, summary, folder)
-    return summary, folder
+    return finish_run(case, obs, t0, duration, wall, options.output_mode, folder), folder

@@ -37,6 +37,7 @@ from contextlib import ExitStack
 import zenoh
 
 from companion import __version__, topics
+from companion.health import StatusFile
 from companion.logs import LOG_LEVELS, configure_logging
 from companion.image_wire import CameraInfo, encode_frame
 from companion.mavlink_io import load_signing_key
@@ -99,8 +100,9 @@ class StopFlag:
         self.requested = True
 
 
-def _wait(server: MavlinkServer, timeout_s: float) -> None:
-    """Block up to ``timeout_s`` for input on any link, then handle it."""
+def _wait(server: MavlinkServer, timeout_s: float, idle=lambda: None) -> None:
+    """Block up to ``timeout_s`` for input on any link, then handle it; ``idle()`` first (liveness)."""
+    idle()
     fds = server.fds()
     if timeout_s > 0 and fds:
         select.select(fds, [], [], timeout_s)
@@ -112,8 +114,8 @@ def _wait(server: MavlinkServer, timeout_s: float) -> None:
 class RealtimePacer:
     """Steps at the wall clock: step k ends at ``anchor + (k + 1) dt``; handles input meanwhile."""
 
-    def __init__(self, server: MavlinkServer, step_s: float, stop: StopFlag):
-        self.server, self.step_s, self.stop = server, step_s, stop
+    def __init__(self, server: MavlinkServer, step_s: float, stop: StopFlag, idle=lambda: None):
+        self.server, self.step_s, self.stop, self.idle = server, step_s, stop, idle
         self.anchor = time.perf_counter()
 
     def wait_step(self, k: int, republish) -> None:
@@ -125,7 +127,7 @@ class RealtimePacer:
             deadline += lag
         while not self.stop.requested:
             remaining = deadline - time.perf_counter()
-            _wait(self.server, remaining)
+            _wait(self.server, remaining, self.idle)
             if remaining <= 0:
                 return
 
@@ -133,8 +135,8 @@ class RealtimePacer:
 class LockstepPacer:
     """Steps when the setpoint stamped for the step has arrived (see the module docstring)."""
 
-    def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag):
-        self.server, self.step_s, self.timeout_s, self.stop = server, step_s, timeout_s, stop
+    def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag, idle=lambda: None):
+        self.server, self.step_s, self.timeout_s, self.stop, self.idle = server, step_s, timeout_s, stop, idle
         self.started = False
         self.free_running = False
 
@@ -150,7 +152,7 @@ class LockstepPacer:
                     repeat += 1
                     republish(repeat)
                     last = time.perf_counter()
-                _wait(self.server, 0.01)
+                _wait(self.server, 0.01, self.idle)
             self.started = True
             return
         deadline = begin + (self.step_s if self.free_running else self.timeout_s)
@@ -161,15 +163,21 @@ class LockstepPacer:
                     log.warning("lockstep: no setpoint for step %d within %.3f s; real-time pacing until answers resume", k, self.timeout_s)
                     self.free_running = True
                 return
-            _wait(self.server, remaining)
+            _wait(self.server, remaining, self.idle)
         if self.free_running and self._answered(k):
             log.info("lockstep: answers resumed at step %d", k)
             self.free_running = False
 
 
-def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) -> int:
-    """Run the plant until ``stop.requested`` or ``duration_s`` of sim time."""
+def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, status_file: str | None = None) -> int:
+    """Run the plant until ``stop.requested`` or ``duration_s`` of sim time; ``status_file`` is
+    rewritten about once a second while the loop steps (a container's HEALTHCHECK reads it)."""
     plant = Plant(config)
+    status = StatusFile(status_file, "sitl-plant")
+
+    def report() -> None:
+        status.update(sim_time_s=round(plant.time_s, 3), armed=plant.fc.armed, mode=plant.fc.mode.value)
+
     signing_key = load_signing_key(config.mavlink.signing_key_file) if config.mavlink.signing_key_file else None
     truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
     with ExitStack() as stack:
@@ -183,9 +191,9 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
         camera = CameraPublisher(session, config)
         server.event_listeners.append(camera.publish_event)
         if config.clock.mode == "lockstep":
-            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop)
+            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report)
         else:
-            pacer = RealtimePacer(server, plant.step_s, stop)
+            pacer = RealtimePacer(server, plant.step_s, stop, report)
         log.info("sitl-plant up: clock=%s mavlink=%s zenoh=%s listen=%s connect=%s case=%s",
                  config.clock.mode, ",".join(config.mavlink.urls), config.zenoh.namespace,
                  ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
@@ -203,6 +211,7 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None) 
                     camera.publish_truth(plant)
 
             publish()
+            report()
             pacer.wait_step(plant.k, publish)
             plant.advance()
         server.send_statustexts()
@@ -226,6 +235,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--duration", type=float, help="stop after this much sim time (s)")
     parser.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
+    parser.add_argument("--log-file", help="also append the log lines to this file")
+    parser.add_argument("--status-file", help="rewritten about once a second: liveness for a container HEALTHCHECK")
     return parser
 
 
@@ -255,7 +266,7 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    configure_logging(args.log_level)
+    configure_logging(args.log_level, args.log_file)
     try:
         config = _apply_flags(load_plant_config(args.config, args.case), args)
         if config.mavlink.signing_key_file:
@@ -266,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
-    return serve(config, stop, args.duration)
+    return serve(config, stop, args.duration, args.status_file)
 
 
 if __name__ == "__main__":

@@ -203,3 +203,17 @@ def test_the_config_the_harness_writes_is_what_the_daemon_loads(tmp_path, config
     path = tmp_path / "companion.toml"
     path.write_text(to_toml(config))
     assert load_companion_config(path, environ={}) == config
+
+
+def test_status_file_says_healthy_while_fresh_and_unhealthy_when_stale(tmp_path, monkeypatch):
+    from companion.health import StatusFile, main as health
+
+    path = tmp_path / "status.json"
+    assert health([str(path)]) == 1  # no file yet
+    StatusFile(path, "ibvs-companion").update(state="ACTIVE")
+    assert health([str(path), "--max-age", "5"]) == 0
+    import time as clock
+
+    later = clock.time() + 10
+    monkeypatch.setattr("companion.health.time.time", lambda: later)
+    assert health([str(path), "--max-age", "5"]) == 1

@@ -1,0 +1,60 @@
+"""Liveness through a status file: the daemons rewrite it, a container's HEALTHCHECK reads it.
+
+``ibvs-companion --status-file F`` and ``sitl-plant --status-file F`` write
+``{"wall_time": unix s, "process": ..., "state": ...}`` about once a second
+(atomically: a temporary file renamed over ``F``). ``python -m companion.health
+F --max-age 5`` exits 0 when ``F`` was written within 5 s, 1 otherwise (with
+the reason on stderr): a daemon whose loop has stopped turns unhealthy even if
+its process lives on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["StatusFile", "main"]
+
+
+class StatusFile:
+    """Writes the status at most every ``period_s`` (wall); no file when ``path`` is empty."""
+
+    def __init__(self, path: str | Path | None, process: str, period_s: float = 1.0):
+        self.path = Path(path) if path else None
+        self.process, self.period_s = process, period_s
+        self._next = 0.0
+
+    def update(self, **state) -> None:
+        now = time.monotonic()
+        if self.path is None or now < self._next:
+            return
+        self._next = now + self.period_s
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"wall_time": time.time(), "process": self.process, **state}))
+        os.replace(tmp, self.path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m companion.health", description=__doc__.split("\n\n")[0])
+    parser.add_argument("status_file")
+    parser.add_argument("--max-age", type=float, default=5.0, help="seconds (default 5)")
+    args = parser.parse_args(argv)
+    try:
+        status = json.loads(Path(args.status_file).read_text())
+        age = time.time() - float(status["wall_time"])
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"unhealthy: no readable status in {args.status_file}: {exc}", file=sys.stderr)
+        return 1
+    if age > args.max_age:
+        print(f"unhealthy: {status.get('process')} status is {age:.1f} s old (max {args.max_age:g} s)", file=sys.stderr)
+        return 1
+    print(json.dumps(status))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

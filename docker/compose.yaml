@@ -1,0 +1,54 @@
+# A closed-loop SITL run across containers on a private network, addressed by service name:
+# the recorder (writes the configs, routes Zenoh, records the run), sitl-plant, ibvs-companion.
+#
+#   docker/build.sh                                                    # the image, once
+#   docker-compose -f docker/compose.yaml up --abort-on-container-exit --exit-code-from recorder
+#   CASE=case6 RUNS_DIR=/tmp/runs docker-compose -f docker/compose.yaml up --abort-on-container-exit
+#   docker-compose -f docker/compose.yaml down
+#
+# The run folder, RUNS_DIR/<case>-compose/ (RUNS_DIR defaults to runs/ at the repository root),
+# gets both configs, both logs, summary.json, figure.png and telemetry.npz. Start order: recorder
+# (healthy once it listens and subscribes), then the plant (healthy once it steps), then the
+# companion; the recorder's exit ends the run and compose stops the others (SIGTERM).
+version: "2.4"
+
+x-service: &service
+  image: ${IMAGE:-ibvs-companion:local}
+  volumes:
+    - ${RUNS_DIR:-../runs}:/runs
+  networks: [sitl]
+
+services:
+  recorder:
+    <<: *service
+    user: root                 # only to create the run folder in the host's RUNS_DIR; runs as ibvs
+    entrypoint: ["sh", "-c"]
+    command:
+      - >-
+        mkdir -p "/runs/$$CASE-compose" && chown ibvs "/runs/$$CASE-compose" &&
+        exec setpriv --reuid=ibvs --regid=ibvs --init-groups --reset-env
+        /opt/ibvs/bin/ibvs-sitl record "$$CASE" "/runs/$$CASE-compose" --output-mode "$$OUTPUT_MODE" --status-file /tmp/status.json
+        $${DURATION:+--duration "$$DURATION"} $$( [ "$$CLOCK" = realtime ] && echo --realtime )
+    environment:
+      CASE: ${CASE:-case1}
+      OUTPUT_MODE: ${OUTPUT_MODE:-rates}
+      DURATION: ${DURATION:-}
+      CLOCK: ${CLOCK:-lockstep}    # or realtime
+
+  plant:
+    <<: *service
+    command: ["sitl-plant", "--config", "/runs/${CASE:-case1}-compose/plant.toml", "--status-file", "/tmp/status.json",
+              "--log-file", "/runs/${CASE:-case1}-compose/plant.log"]
+    depends_on:
+      recorder: {condition: service_healthy}
+
+  companion:
+    <<: *service
+    command: ["ibvs-companion", "--config", "/runs/${CASE:-case1}-compose/companion.toml", "--status-file", "/tmp/status.json",
+              "--log-file", "/runs/${CASE:-case1}-compose/companion.log"]
+    stop_grace_period: 5s      # SIGTERM -> LAND request -> exit 0 well within it
+    depends_on:
+      plant: {condition: service_healthy}
+
+networks:
+  sitl: {}

@@ -1,0 +1,155 @@
+"""The SITL pair in containers on a real Docker engine: docker/build.sh, docker/compose.yaml, faults.
+
+Every compose project gets a name of its own and is taken down with ``down -v``; each test checks
+that no container, network or volume of its project is left. Skipped, with the reason, where no
+Docker engine answers.
+"""
+
+import json
+import os
+import subprocess
+import time
+import uuid
+
+import pytest
+
+from tests.conftest import ROOT
+
+pytestmark = [pytest.mark.process, pytest.mark.docker]
+
+COMPOSE = ROOT / "docker" / "compose.yaml"
+
+
+def _engine() -> str | None:
+    try:
+        proc = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"no docker client: {exc}"
+    return None if proc.returncode == 0 else f"no Docker engine answers: {proc.stderr.strip()[:200]}"
+
+
+@pytest.fixture(scope="session")
+def image():
+    reason = _engine()
+    if reason:
+        pytest.skip(reason)
+    proc = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    print(proc.stderr.strip().splitlines()[-1])
+    return "ibvs-companion:local"
+
+
+class Project:
+    """One compose project: its name, run folder and commands; ``down`` removes all of it."""
+
+    def __init__(self, tmp_path, case="case1", **env):
+        self.name = f"ibvstest{uuid.uuid4().hex[:8]}"
+        self.runs = tmp_path / "runs"
+        self.folder = self.runs / f"{case}-compose"
+        self.env = {**os.environ, "RUNS_DIR": str(self.runs), "CASE": case, **{k: str(v) for k, v in env.items()}}
+
+    def compose(self, *args, timeout=600):
+        return subprocess.run(["docker-compose", "-p", self.name, "-f", str(COMPOSE), *args], env=self.env,
+                              capture_output=True, text=True, timeout=timeout)
+
+    def container(self, service: str) -> str:
+        return f"{self.name}_{service}_1"
+
+    def recorder_status(self) -> dict:
+        proc = subprocess.run(["docker", "exec", self.container("recorder"), "cat", "/tmp/status.json"],
+                              capture_output=True, text=True, timeout=20)
+        return json.loads(proc.stdout) if proc.returncode == 0 and proc.stdout else {}
+
+    def wait_released(self, after_s: float, timeout_s: float = 180.0) -> float:
+        """Wait until the run is ``after_s`` sim seconds past the release; returns that sim time."""
+        deadline = time.monotonic() + timeout_s
+        release = None
+        while time.monotonic() < deadline:
+            status = self.recorder_status()
+            if status.get("state") == "released":
+                release = release if release is not None else status["sim_time_s"]
+                if status["sim_time_s"] >= release + after_s:
+                    return status["sim_time_s"]
+            time.sleep(0.5)
+        raise AssertionError(f"not {after_s} s past the release within {timeout_s} s\n" + self.compose("logs", "--tail", "30").stdout)
+
+    def left_behind(self) -> list[str]:
+        label = f"label=com.docker.compose.project={self.name}"
+        found = []
+        for kind in (["ps", "-a"], ["network", "ls"], ["volume", "ls"]):
+            out = subprocess.run(["docker", *kind, "-q", "--filter", label], capture_output=True, text=True).stdout.split()
+            found += [f"{kind[0]} {x}" for x in out]
+        return found
+
+    def down(self):
+        proc = self.compose("down", "-v", "--remove-orphans", timeout=120)
+        assert proc.returncode == 0, proc.stderr
+
+
+@pytest.fixture
+def project(image, tmp_path):
+    projects = []
+
+    def make(**kwargs):
+        projects.append(Project(tmp_path, **kwargs))
+        return projects[-1]
+
+    yield make
+    for p in projects:
+        p.down()
+        assert p.left_behind() == []
+
+
+def test_compose_flies_case1_to_convergence_and_leaves_the_run_folder(project):
+    p = project()
+    started = time.monotonic()
+    proc = p.compose("up", "--abort-on-container-exit", "--exit-code-from", "recorder")
+    wall = time.monotonic() - started
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+    summary = json.loads((p.folder / "summary.json").read_text())
+    assert summary["converged"] is True and 10.0 <= summary["convergence_time_s"] <= 20.0, summary
+    assert {"plant.toml", "companion.toml", "plant.log", "companion.log", "figure.png", "telemetry.npz"} <= {f.name for f in p.folder.iterdir()}
+    companion_log = (p.folder / "companion.log").read_text()
+    assert "event=request what=land" in companion_log and "event=stop exit_code=0" in companion_log  # docker stop -> LAND, exit 0
+    print(f"compose Case 1: {wall:.0f} s wall, run real-time factor {summary['real_time_factor']}")
+
+
+def test_companion_cut_off_for_2_s_makes_the_plant_land_on_its_offboard_failsafe(project):
+    # real-time clock, as on a vehicle: in lockstep the plant's clock would wait for the missing
+    # setpoints (1 s, then real-time pacing), so a 2 s cut costs only ~1 s of sim time and is ridden
+    # through (README, Docker)
+    p = project(DURATION=20, CLOCK="realtime")
+    proc = p.compose("up", "-d")
+    assert proc.returncode == 0, proc.stderr
+    p.wait_released(after_s=6.0)
+    network = f"{p.name}_sitl"
+    assert subprocess.run(["docker", "network", "disconnect", network, p.container("companion")]).returncode == 0
+    time.sleep(2.0)
+    assert subprocess.run(["docker", "network", "connect", "--alias", "companion", network, p.container("companion")]).returncode == 0
+    code = subprocess.run(["docker", "wait", p.container("recorder")], capture_output=True, text=True, timeout=300).stdout.strip()
+    assert code == "0", p.compose("logs", "--tail", "40").stdout
+    events = json.loads((p.folder / "summary.json").read_text())["failsafe_events"]
+    assert any("failsafe: offboard setpoints lost" in e for e in events), events
+    touchdowns = [float(e.split("touchdown at ")[1].split()[0]) for e in events if "touchdown at" in e]
+    assert touchdowns and max(touchdowns) <= 1.0, events
+    assert any("landed, disarmed" in e for e in events), events
+
+
+def test_plant_killed_and_restarted_the_companion_starts_up_again_and_flies(project):
+    p = project(DURATION=120)
+    assert p.compose("up", "-d").returncode == 0
+    p.wait_released(after_s=3.0)
+    assert subprocess.run(["docker", "kill", p.container("plant")], capture_output=True).returncode == 0
+    time.sleep(4.0)  # longer than the companion's 3 s FCU heartbeat timeout
+    assert subprocess.run(["docker", "start", p.container("plant")], capture_output=True).returncode == 0
+    deadline = time.monotonic() + 120
+    plant_log = companion_log = ""
+    while time.monotonic() < deadline:
+        plant_log = subprocess.run(["docker", "logs", p.container("plant")], capture_output=True, text=True).stderr
+        companion_log = (p.folder / "companion.log").read_text()
+        if plant_log.count("released from hold") >= 2:
+            break
+        time.sleep(1.0)
+    assert plant_log.count("released from hold") >= 2, plant_log[-3000:] + companion_log[-3000:]
+    lost = companion_log.index("to=WAIT_FCU")
+    assert "to=ACTIVE" in companion_log[lost:]  # the whole start-up again, on the restarted plant
