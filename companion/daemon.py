@@ -108,6 +108,7 @@ class Companion:
             self.extractor = self._make_extractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, cam.distortion))
         self.attitude_q: np.ndarray | None = None
         self.announced_stamp_us = -1
+        self._last_reopen_s = -1e9
         self.setpoints_sent = 0
         self.frames_received = 0
         self.features_pub = None
@@ -194,9 +195,20 @@ class Companion:
             link.send_status(f"ibvs: {new}: {why}")
 
     def tick(self, link: FcuLink, now_wall_s: float) -> None:
-        """Wall-clock duties between events: the FCU heartbeat timeout."""
-        self.step.supervisor.check_fcu(now_wall_s)
-        self._report_transitions(link, self.step.supervisor.drain_transitions())
+        """Wall-clock duties between events: the FCU heartbeat timeout, and, once the FCU has been
+        silent for ``fcu_timeout_s``, reopening the link then and every ``fcu_timeout_s`` after (a
+        restarted FCU may sit behind a new address: a host name is resolved again)."""
+        sup = self.step.supervisor
+        sup.check_fcu(now_wall_s)
+        self._report_transitions(link, sup.drain_transitions())
+        if sup.state.value == "WAIT_FCU" and sup.last_heartbeat_wall_s is not None:
+            if now_wall_s - max(sup.last_heartbeat_wall_s, self._last_reopen_s) > self.config.failsafe.fcu_timeout_s:
+                self._last_reopen_s = now_wall_s
+                try:
+                    link.reopen()
+                    log_event(log, "link_reopened", reason="FCU silent")
+                except OSError as exc:
+                    self.once("link_reopen_failed", f"could not reopen the FCU link: {exc}")
 
     def shutdown(self, link: FcuLink) -> None:
         """Stop: ask for LAND if flying, stop streaming."""

@@ -92,6 +92,8 @@ class FcuLink(Protocol):
 
     def receive(self, timeout_s: float) -> list[FcuEvent]: ...
 
+    def reopen(self) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -100,8 +102,14 @@ class MavlinkFcuLink:
 
     def __init__(self, config: MavlinkConfig):
         self.config = config
-        key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
-        self.link = open_link(config.url, config.system_id, config.component_id, key)
+        self._key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
+        self.link = open_link(config.url, config.system_id, config.component_id, self._key)
+
+    def reopen(self) -> None:
+        """Close and open the link again (its host name resolved anew)."""
+        fresh = open_link(self.config.url, self.config.system_id, self.config.component_id, self._key)
+        self.link.close()
+        self.link = fresh
 
     # ---- out ----------------------------------------------------------------------------
     def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None:

@@ -92,6 +92,11 @@ class Supervisor:
         if self.state == State.WAIT_FCU:
             self._go(State.WAIT_FEATURES, "FCU heartbeat")
 
+    @property
+    def last_heartbeat_wall_s(self) -> float | None:
+        """When the FCU was last heard (wall s, monotonic), None if never."""
+        return self._last_heartbeat_wall
+
     def check_fcu(self, wall_s: float) -> None:
         if self.state in (State.WAIT_FCU, State.STOPPED) or self._last_heartbeat_wall is None:
             return

@@ -32,10 +32,10 @@ if [ -z "${BASE_IMAGE:-}" ]; then
 fi
 
 echo "build.sh: wheels into docker/wheels (host pip)" >&2
-rm -rf docker/wheels && mkdir -p docker/wheels
-python3 -m pip wheel -q --wheel-dir docker/wheels . >/dev/null
+rm -rf docker/wheels && mkdir -p docker/wheels/deps docker/wheels/project
+python3 -m pip wheel -q --wheel-dir docker/wheels/deps . >/dev/null
+mv docker/wheels/deps/ibvs_companion-*.whl docker/wheels/project/  # its own layer: the deps' layer stays cached
 
 echo "build.sh: image $IMAGE from $BASE_IMAGE" >&2
 docker build -q -f docker/Dockerfile --build-arg "BASE_IMAGE=$BASE_IMAGE" -t "$IMAGE" . >/dev/null
-docker image prune -f --filter label=org.ibvs.stage=build >/dev/null  # the build stage, no longer needed
 echo "build.sh: $IMAGE built in $(( $(date +%s) - started )) s ($(docker image inspect -f '{{.Size}}' "$IMAGE" | awk '{printf "%.0f MB", $1/1e6}'))" >&2

@@ -147,6 +147,9 @@ class MemoryLink:
     def receive(self, timeout_s):
         return []
 
+    def reopen(self):
+        self.reopened = getattr(self, "reopened", 0) + 1
+
     def close(self):
         pass
 
@@ -190,11 +193,16 @@ def test_rejected_frames_are_counted_and_logged_once(config, caplog):
     assert sum("frame_rejected" in r.message for r in caplog.records) == 1
 
 
-def test_the_heartbeat_timeout_stops_streaming(config, goal_points):
+def test_the_heartbeat_timeout_stops_streaming_then_the_link_is_reopened_while_silent(config, goal_points):
     companion, link = Companion(config), MemoryLink()
     companion.handle(link, Heartbeat(), 0.0)
-    companion.tick(link, config.failsafe.fcu_timeout_s + 0.1)
-    assert companion.step.supervisor.state.value == "WAIT_FCU"
+    timeout = config.failsafe.fcu_timeout_s
+    companion.tick(link, timeout + 0.1)  # silent for a timeout: stop streaming, reopen (a new address, maybe)
+    assert companion.step.supervisor.state.value == "WAIT_FCU" and link.reopened == 1
+    companion.tick(link, timeout + 0.5)
+    assert link.reopened == 1
+    companion.tick(link, 2 * timeout + 0.2)  # and again every timeout while it stays silent
+    assert link.reopened == 2
 
 
 def test_the_config_the_harness_writes_is_what_the_daemon_loads(tmp_path, config):
