@@ -72,6 +72,12 @@ FC_RATE_K_X/Y/Z the rate-loop gains (N m per rad/s, FLU axes: the same magnitude
 SIM_CAM_STALL_S is fault injection: setting it to S stops the camera for S seconds of sim time."""
 
 
+def _whole(param: float) -> int:
+    """A COMMAND_LONG parameter as a whole number; NaN or inf (what clients such as MAVSDK put in
+    unused parameters) reads as 0, as PX4 reads it."""
+    return int(round(param)) if math.isfinite(param) else 0
+
+
 class MavlinkServer:
     """Owns the links; ``poll`` handles what arrived, ``send_step`` the telemetry of a step."""
 
@@ -236,15 +242,15 @@ class MavlinkServer:
             return
         p, cmd = self.plant, msg.command
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = p.fc.request_arm(msg.param1 >= 0.5, force=int(msg.param2) == 21196, landed=p.landed())
+            result = p.fc.request_arm(_whole(msg.param1) == 1, force=_whole(msg.param2) == 21196, landed=p.landed())
         elif cmd == mav.MAV_CMD_DO_SET_MODE:
-            result = self._set_mode(int(msg.param1), int(msg.param2), int(msg.param3))
+            result = self._set_mode(_whole(msg.param1), _whole(msg.param2), _whole(msg.param3))
         elif cmd == mav.MAV_CMD_NAV_LAND:
             result = p.fc.request_land(p.state.quat)
-        elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (cmd == mav.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+        elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (cmd == mav.MAV_CMD_REQUEST_MESSAGE and _whole(msg.param1) == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
             result = CommandResult(0)
             self._send_autopilot_version(link)
-        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == mav.MAVLINK_MSG_ID_HEARTBEAT:
+        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE and _whole(msg.param1) == mav.MAVLINK_MSG_ID_HEARTBEAT:
             result = CommandResult(0)
             self.heartbeat()
         else:

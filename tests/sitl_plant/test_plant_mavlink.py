@@ -105,6 +105,17 @@ def test_commands_are_acked_and_offboard_needs_a_stream(plant):
     assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_ACCEPTED  # on the ground
 
 
+def test_nan_in_unused_command_parameters_is_read_as_zero_as_px4_does(plant):
+    # MAVSDK fills unused COMMAND_LONG parameters with NaN; the plant once answered that with an error
+    link, proc = plant
+    nan = math.nan
+    _stream_rates(link, 1.2)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6, nan, nan, nan, nan, nan).result == mav.MAV_RESULT_ACCEPTED
+    assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan, nan, nan, nan, nan, nan).result == mav.MAV_RESULT_ACCEPTED
+    assert _command(link, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, nan, nan, nan, nan, nan, nan).result == 0
+    assert "not handled" not in proc.output()
+
+
 def test_timesync_is_answered(plant):
     link, _ = plant
     link.mav.timesync_send(0, 123456789)
