@@ -2,7 +2,7 @@
 
 Precedence: command-line flags > environment variables > the file > defaults.
 Environment variables are ``IBVS_<TABLE>_<KEY>`` in upper case, e.g.
-``IBVS_MAVLINK_URL=udpout:127.0.0.1:14540`` or ``IBVS_OUTPUT_MODE=torque``;
+``IBVS_MAVLINK_URL=udpout:192.168.1.10:14580`` or ``IBVS_OUTPUT_MODE=torque``;
 their values are parsed as TOML values when they parse (numbers, lists,
 booleans, quoted strings) and taken as plain strings otherwise.
 """
@@ -22,6 +22,7 @@ from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
 from companion.image_wire import ENCODINGS
 from companion.level import LevelSettings
+from companion.mavlink_url import check_url
 from companion.setpoints import OutputConfig
 from companion.supervisor import FailsafeConfig, StartupConfig
 from companion.tomlconfig import ConfigError, build, load_toml
@@ -35,14 +36,19 @@ __all__ = [
 
 @dataclass(frozen=True)
 class MavlinkConfig:
-    """Link to the flight controller (any pymavlink URL), our ids, the FCU's ids, optional signing key."""
+    """Link to the flight controller (any pymavlink URL, see :mod:`companion.mavlink_url`), our ids,
+    the FCU's ids, optional signing key. The default listens on UDP 14540, where PX4 SITL (and
+    sitl-plant) send their onboard link, as MAVSDK's and MAVROS's defaults do."""
 
-    url: str = "udpout:127.0.0.1:14540"
+    url: str = "udpin:0.0.0.0:14540"
     system_id: int = 1
     component_id: int = 191
     target_system: int = 1
     target_component: int = 1
     signing_key_file: str = ""
+
+    def __post_init__(self) -> None:
+        check_url(self.url)
 
 
 @dataclass(frozen=True)

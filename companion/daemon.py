@@ -15,7 +15,9 @@ Frames are decoded and their landmarks found in Zenoh's callback thread; the
 control step (:class:`~companion.control_step.ControlStep`, pure) runs in the
 main thread on each IMU sample with the newest points held.
 
-Exit codes: 0 stopped by SIGINT/SIGTERM/SIGHUP (LAND requested if flying) or
+SIGHUP is logged and ignored (reloading a config in flight is not safe).
+
+Exit codes: 0 stopped by SIGINT/SIGTERM (LAND requested if flying) or
 ``teach`` done; 2 bad configuration or arguments; 3 an endpoint could not be
 opened; 4 ``teach`` saw no valid frame in time.
 """
@@ -39,8 +41,8 @@ from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, MavlinkFcuLink
 from companion.health import StatusFile
 from companion.image_wire import CameraInfo, FrameError, decode_frame
-from companion.logs import LOG_LEVELS, OnceLog, configure_logging, log_event, reason_key
-from companion.mavlink_io import load_signing_key
+from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
+from companion.mavlink_io import Tlog, load_signing_key
 from companion.teach import teach
 from companion.tomlconfig import ConfigError
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
@@ -242,7 +244,8 @@ class Companion:
             self.shutdown(link)
             self.report()
 
-    def run(self) -> int:
+    def run(self, tlog_path: str | None = None) -> int:
+        """Open Zenoh and the FCU link (``tlog_path``: log it), serve until stopped; the exit code."""
         c = self.config
         try:
             session = open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect)
@@ -250,7 +253,7 @@ class Companion:
             log_event(log, "endpoint_error", logging.ERROR, what="zenoh", reason=str(exc))
             return 3
         try:
-            link = MavlinkFcuLink(c.mavlink)
+            link = MavlinkFcuLink(c.mavlink, Tlog(tlog_path) if tlog_path else None)
         except Exception as exc:
             session.close()
             log_event(log, "endpoint_error", logging.ERROR, what="mavlink", reason=str(exc))
@@ -294,7 +297,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--lockstep", action="store_true", default=None, help="wait for announced frames (SITL lockstep)")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--target", help="taught target file (from 'teach')")
-    parser.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
+    add_verbosity_flags(parser)
+    parser.add_argument("--tlog", help="append a MAVLink log (.tlog) of the flight-controller link, both directions, to this file")
     parser.add_argument("--log-file", help="also append the log lines to this file")
     parser.add_argument("--status-file", help="rewritten about once a second: liveness for a container HEALTHCHECK")
     sub = parser.add_subparsers(dest="command")
@@ -321,7 +325,7 @@ def _overrides(args) -> dict[str, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    configure_logging(args.log_level, args.log_file)
+    configure_logging(level_of(args), args.log_file)
     try:
         config = load_companion_config(args.config, overrides=_overrides(args))
         if config.mavlink.signing_key_file:
@@ -336,9 +340,14 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, frame):
         companion.stop_requested = True
 
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+    def on_hangup(signum, frame):
+        log_event(log, "sighup", logging.WARNING, action="ignored",
+                  reason="reloading the configuration in flight is not safe; restart the daemon to apply a new one")
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, on_signal)
-    return companion.run()
+    signal.signal(signal.SIGHUP, on_hangup)
+    return companion.run(args.tlog)
 
 
 if __name__ == "__main__":

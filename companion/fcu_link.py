@@ -32,7 +32,7 @@ import numpy as np
 from companion.config import MavlinkConfig
 from companion.control_step import ImuSample
 from companion.frames import frd_to_flu, quat_ned_frd_to_enu_flu
-from companion.mavlink_io import PX4_OFFBOARD_MAIN_MODE, load_signing_key, mavutil, open_link
+from companion.mavlink_io import PX4_OFFBOARD_MAIN_MODE, Tlog, load_signing_key, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 
 __all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
@@ -100,14 +100,21 @@ class FcuLink(Protocol):
 class MavlinkFcuLink:
     """:class:`FcuLink` over any pymavlink URL (UDP, TCP, serial), optionally signed."""
 
-    def __init__(self, config: MavlinkConfig):
+    def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None):
         self.config = config
+        self.tlog = tlog
         self._key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
-        self.link = open_link(config.url, config.system_id, config.component_id, self._key)
+        self.link = self._open()
+
+    def _open(self):
+        link = open_link(self.config.url, self.config.system_id, self.config.component_id, self._key)
+        if self.tlog is not None:
+            self.tlog.attach(link)
+        return link
 
     def reopen(self) -> None:
         """Close and open the link again (its host name resolved anew)."""
-        fresh = open_link(self.config.url, self.config.system_id, self.config.component_id, self._key)
+        fresh = self._open()
         self.link.close()
         self.link = fresh
 
@@ -186,3 +193,5 @@ class MavlinkFcuLink:
 
     def close(self) -> None:
         self.link.close()
+        if self.tlog is not None:
+            self.tlog.close()

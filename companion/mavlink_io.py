@@ -15,6 +15,8 @@ import hashlib
 import os
 import socket
 import string
+import struct
+import time
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
@@ -62,3 +64,24 @@ def open_link(url: str, source_system: int, source_component: int, signing_key: 
     if signing_key is not None:
         link.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None)
     return link
+
+
+class Tlog:
+    """A MAVLink telemetry log (``.tlog``) of links, both directions, as MAVProxy and QGroundControl
+    write it: each packet after an 8-byte big-endian timestamp (us since the Unix epoch, wall clock).
+    ``mavlogdump.py``, MAVExplorer and UAV Log Viewer read it. Appends, so a reopened link keeps one file."""
+
+    def __init__(self, path: str | Path):
+        self.file = open(path, "ab")
+
+    def attach(self, link) -> None:
+        """Log what ``link`` receives (pymavlink's own logfile hook) and what it sends."""
+        link.logfile = self.file
+        link.mav.set_send_callback(self._sent)
+
+    def _sent(self, msg) -> None:
+        if not self.file.closed:
+            self.file.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + msg.get_msgbuf())
+
+    def close(self) -> None:
+        self.file.close()

@@ -11,7 +11,7 @@
 
 from __future__ import annotations
 
-__all__ = ["camera_image", "camera_info", "companion_features", "truth_pose", "plant_events"]
+__all__ = ["camera_image", "camera_info", "companion_features", "truth_pose", "truth_steps", "plant_events"]
 
 
 def _key(ns: str, rest: str) -> str:
@@ -32,6 +32,10 @@ def companion_features(ns: str) -> str:
 
 def truth_pose(ns: str) -> str:
     return _key(ns, "truth/pose")
+
+
+def truth_steps(ns: str) -> str:
+    return _key(ns, "truth/steps")
 
 
 def plant_events(ns: str) -> str:

@@ -3,8 +3,8 @@
 Tables: the physical world (:mod:`sitl_plant.world`: ``[vehicle]``,
 ``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, an optional
 ``[start]`` pose and ``[scenario]`` name and seed), plus ``[imu]``,
-``[telemetry]``, ``[flight_controller]``, ``[clock]``, ``[render]``,
-``[frames]``, ``[ground]``, ``[zenoh]`` and ``[mavlink]``. A case file given
+``[telemetry]``, ``[gcs_telemetry]``, ``[flight_controller]``, ``[clock]``, ``[render]``,
+``[frames]``, ``[ground]``, ``[zenoh]``, ``[mavlink]`` and ``[gps]``. A case file given
 with ``--case`` replaces the world tables (its ``[goal]``, ``[controller]``,
 ``[level]`` and ``[timing]`` are the companion's and the harness's, and are
 not read here). With a start pose the vehicle is held there until it is armed
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Literal
 
 from companion.image_wire import ENCODINGS
+from companion.mavlink_url import check_url
 from companion.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.flight_controller import FcParams
@@ -27,12 +28,17 @@ from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
-__all__ = ["Telemetry", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world"]
+__all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world"]
 
 
 @dataclass(frozen=True)
 class Telemetry:
-    """Stream rates (Hz, sim time). ATTITUDE, ATTITUDE_QUATERNION and HIGHRES_IMU go at ``imu_rate_hz``."""
+    """Stream rates (Hz, sim time) of a link. ATTITUDE, ATTITUDE_QUATERNION and HIGHRES_IMU go at
+    ``imu_rate_hz``; LOCAL_POSITION_NED and GLOBAL_POSITION_INT at ``position_rate_hz``; SYS_STATUS,
+    EXTENDED_SYS_STATE and GPS_RAW_INT at ``status_rate_hz``; HEARTBEAT, SYSTEM_TIME, TIMESYNC and
+    HOME_POSITION at ``heartbeat_rate_hz``. ``[telemetry]`` is the onboard links' (the companion
+    closes its loop on HIGHRES_IMU), ``[gcs_telemetry]`` the ground-station links'. A client's
+    SET_MESSAGE_INTERVAL changes one message on its own link."""
 
     imu_rate_hz: float = 1000.0
     position_rate_hz: float = 50.0
@@ -42,6 +48,15 @@ class Telemetry:
     def __post_init__(self) -> None:
         if min(self.imu_rate_hz, self.position_rate_hz, self.status_rate_hz, self.heartbeat_rate_hz) <= 0:
             raise ValueError("rates must be > 0")
+
+
+@dataclass(frozen=True)
+class GcsTelemetry(Telemetry):
+    """A ground station's rates: ~100 messages/s in all (PX4 sends its GCS link ~20 Hz attitude)."""
+
+    imu_rate_hz: float = 20.0
+    position_rate_hz: float = 10.0
+    status_rate_hz: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -93,10 +108,40 @@ class ZenohSettings:
 
 @dataclass(frozen=True)
 class MavlinkSettings:
-    """pymavlink connection strings (one link each) and an optional signing key file."""
+    """pymavlink connection strings and an optional signing key file.
 
-    urls: tuple[str, ...] = ("udpin:127.0.0.1:14540",)
+    ``urls``: onboard links (the companion), telemetry at ``[telemetry]`` rates; ``gcs_urls``:
+    ground-station links at ``[gcs_telemetry]`` rates. The defaults are PX4 SITL's: the onboard
+    link sends to UDP 14540 (MAVSDK's and MAVROS's ``udpin://:14540``, and ibvs-companion's
+    default), the ground-station link to UDP 14550 (QGroundControl's auto-connect). Messages are
+    routed between links as a flight controller routes them (see :mod:`sitl_plant.mavlink_server`).
+    """
+
+    urls: tuple[str, ...] = ("udpout:127.0.0.1:14540",)
+    gcs_urls: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
     signing_key_file: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.urls and not self.gcs_urls:
+            raise ValueError("at least one MAVLink URL is needed")
+        for url in (*self.urls, *self.gcs_urls):
+            check_url(url)
+
+
+@dataclass(frozen=True)
+class GpsSettings:
+    """The simulated GPS: ground truth as WGS-84 around ``origin`` (deg, deg, m AMSL), flat-earth
+    (metres from the origin, good to ~1 mm within 1 km), no noise; home is the origin. PX4 SITL's
+    default home (Zurich) by default. Clients such as MAVSDK and QGroundControl want a global
+    position and a home before they call a vehicle ready."""
+
+    origin_lat_deg: float = 47.397742
+    origin_lon_deg: float = 8.545594
+    origin_alt_m: float = 488.0
+
+    def __post_init__(self) -> None:
+        if not (-90.0 < self.origin_lat_deg < 90.0 and -180.0 <= self.origin_lon_deg <= 180.0):
+            raise ValueError("origin_lat_deg must be in (-90, 90) and origin_lon_deg in [-180, 180]")
 
 
 @dataclass(frozen=True)
@@ -108,6 +153,7 @@ class PlantConfig:
     landmarks: Landmarks = field(default_factory=lambda: World().landmarks)
     imu: ImuNoise = field(default_factory=ImuNoise)
     telemetry: Telemetry = field(default_factory=Telemetry)
+    gcs_telemetry: GcsTelemetry = field(default_factory=GcsTelemetry)
     flight_controller: FcParams = field(default_factory=FcParams)
     clock: Clock = field(default_factory=Clock)
     render: RenderSettings = field(default_factory=RenderSettings)
@@ -115,6 +161,7 @@ class PlantConfig:
     ground: Ground = field(default_factory=Ground)
     zenoh: ZenohSettings = field(default_factory=ZenohSettings)
     mavlink: MavlinkSettings = field(default_factory=MavlinkSettings)
+    gps: GpsSettings = field(default_factory=GpsSettings)
     start: Pose | None = None
     scenario: Scenario = field(default_factory=Scenario)
 
@@ -124,9 +171,9 @@ class PlantConfig:
 
 
 _TABLES = {
-    **WORLD_TABLES, "scenario": Scenario, "imu": ImuNoise, "telemetry": Telemetry, "flight_controller": FcParams,
+    **WORLD_TABLES, "scenario": Scenario, "imu": ImuNoise, "telemetry": Telemetry, "gcs_telemetry": GcsTelemetry, "flight_controller": FcParams,
     "clock": Clock, "render": RenderSettings, "frames": FrameOutput, "ground": Ground, "zenoh": ZenohSettings,
-    "mavlink": MavlinkSettings,
+    "mavlink": MavlinkSettings, "gps": GpsSettings,
 }
 
 

@@ -1,23 +1,39 @@
-"""The plant's MAVLink side: telemetry out on every link, commands and setpoints in from any.
+"""The plant's MAVLink side: telemetry out on every link, commands and setpoints in from any,
+and routing between the links as a flight controller routes.
 
 System 1, component 1 (MAV_COMP_ID_AUTOPILOT1), MAVLink 2. HEARTBEAT says
 MAV_TYPE_QUADROTOR and MAV_AUTOPILOT_PX4 with PX4's custom modes (main mode
 << 16 | sub mode << 24; see :data:`sitl_plant.flight_controller.PX4_MAIN_MODE`)
 so that ground stations and companions treat it as PX4.
 
-Telemetry (sim-time rates from ``[telemetry]``): ATTITUDE, ATTITUDE_QUATERNION,
-HIGHRES_IMU (FRD, NED; time_usec = sim time) at the IMU rate;
-LOCAL_POSITION_NED (ground truth); SYS_STATUS; HEARTBEAT, SYSTEM_TIME and a
-TIMESYNC request at 1 Hz; CAMERA_TRIGGER (time_usec, seq) for every frame
-published on Zenoh; STATUSTEXT for every mode change, refusal and failsafe.
+Links: *onboard* links (the companion) stream at ``[telemetry]`` rates, *gcs*
+links at ``[gcs_telemetry]`` rates; a client's SET_MESSAGE_INTERVAL changes
+one message on its own link (GET_MESSAGE_INTERVAL reads it back). Streams (sim
+time): ATTITUDE, ATTITUDE_QUATERNION, HIGHRES_IMU (FRD, NED; time_usec = sim
+time); LOCAL_POSITION_NED and GLOBAL_POSITION_INT (ground truth; the GPS is
+truth around ``[gps]`` origin); SYS_STATUS (gyro, accel, mag, GPS and AHRS
+present, enabled and healthy; the pre-arm bit healthy while arming would be
+accepted), EXTENDED_SYS_STATE (landed state), GPS_RAW_INT (3D fix);
+HEARTBEAT, SYSTEM_TIME, a TIMESYNC request and HOME_POSITION (the origin);
+CAMERA_TRIGGER (time_usec, seq) for every frame published on Zenoh, onboard
+links only; STATUSTEXT for every mode change, refusal and failsafe, all links.
+
+Routing, as the MAVLink routing rules say: a message from another system or
+component is forwarded, unchanged (signature included), to every other link
+that has seen its target (system, and component unless 0); a broadcast
+(no target, or target system 0) goes to every other link. So a ground station
+sees the companion's HEARTBEAT and STATUSTEXT, and a command it sends to
+component 191 reaches the companion. Messages for 1/1 are handled, not forwarded.
 
 In: SET_ATTITUDE_TARGET (type_mask 128: body rates + thrust; 7: attitude +
 thrust), SET_ACTUATOR_CONTROL_TARGET group 0 (roll, pitch, yaw torque,
 thrust, normalized), COMMAND_LONG (ARM_DISARM 400, DO_SET_MODE 176, NAV_LAND
-21, REQUEST_MESSAGE 512, REQUEST_AUTOPILOT_CAPABILITIES 520), SET_MODE,
-PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Anything
-malformed (non-finite values, bad CRC, bad signature) is counted by reason,
-logged once per reason, and ignored.
+21, SET_MESSAGE_INTERVAL 511, GET_MESSAGE_INTERVAL 510, REQUEST_MESSAGE 512 of
+any streamed message, AUTOPILOT_VERSION or HOME_POSITION,
+REQUEST_AUTOPILOT_CAPABILITIES 520), SET_MODE, PARAM_REQUEST_LIST /
+PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Unused COMMAND_LONG parameters may
+hold anything (MAVSDK sends NaN). Anything malformed (non-finite values, bad
+CRC, bad signature) is counted by reason, logged once per reason, and ignored.
 """
 
 from __future__ import annotations
@@ -25,22 +41,36 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
+from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
 from companion.logs import OnceLog, reason_key
 from companion.mavlink_io import mavutil, open_link, px4_custom_mode
+from sitl_plant.config import Telemetry
 from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
+from sitl_plant.gps import enu_to_geodetic
 from sitl_plant.plant import Plant
 
-__all__ = ["MavlinkServer", "PARAMS"]
+__all__ = ["MavlinkServer", "Link", "PARAMS", "STREAMS"]
 
 log = logging.getLogger("sitl_plant.mavlink")
 mav = mavutil.mavlink
 
 _MODE_OF = {v: k for k, v in PX4_MAIN_MODE.items()}
+_SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS)
+_SELF = (1, mav.MAV_COMP_ID_AUTOPILOT1)
+
+STREAMS = (
+    ("HEARTBEAT", "heartbeat"), ("SYSTEM_TIME", "heartbeat"), ("TIMESYNC", "heartbeat"), ("HOME_POSITION", "heartbeat"),
+    ("SYS_STATUS", "status"), ("EXTENDED_SYS_STATE", "status"), ("GPS_RAW_INT", "status"),
+    ("ATTITUDE", "imu"), ("ATTITUDE_QUATERNION", "imu"), ("HIGHRES_IMU", "imu"),
+    ("LOCAL_POSITION_NED", "position"), ("GLOBAL_POSITION_INT", "position"),
+)
+"""The streamed messages in the order a step sends them, each with its ``Telemetry`` rate group."""
+_STREAM_NAMES = {name for name, _ in STREAMS}
 
 
 @dataclass(frozen=True)
@@ -50,7 +80,6 @@ class _Param:
     field: str
     index: int | None = None  # element of a tuple field
     writable: bool = True
-
 
 PARAMS = [
     _Param("FC_THR_MAX_N", "fc", "thrust_max_n"),
@@ -78,37 +107,58 @@ def _whole(param: float) -> int:
     return int(round(param)) if math.isfinite(param) else 0
 
 
-class MavlinkServer:
-    """Owns the links; ``poll`` handles what arrived, ``send_step`` the telemetry of a step."""
+@dataclass
+class Link:
+    """One MAVLink connection: its role, its streams (message -> steps between sends, 0 off), and
+    the (system, component) pairs seen on it (for routing)."""
 
-    def __init__(self, urls: tuple[str, ...], plant: Plant, signing_key: bytes | None = None):
-        if not urls:
+    conn: object
+    role: str
+    every: dict[str, int]
+    seen: set = field(default_factory=set)
+
+    @classmethod
+    def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing_key: bytes | None) -> "Link":
+        every = {name: _steps(getattr(rates, f"{group}_rate_hz"), step_s) for name, group in STREAMS}
+        return cls(open_link(url, *_SELF, signing_key), role, every)
+
+    def defaults(self, rates: Telemetry, step_s: float, name: str) -> int:
+        group = dict(STREAMS)[name]
+        return _steps(getattr(rates, f"{group}_rate_hz"), step_s)
+
+
+def _steps(rate_hz: float, step_s: float) -> int:
+    return max(1, round(1.0 / (rate_hz * step_s)))
+
+
+class MavlinkServer:
+    """Owns the links; ``poll`` handles and routes what arrived, ``send_step`` the telemetry of a step."""
+
+    def __init__(self, urls: tuple[str, ...], plant: Plant, signing_key: bytes | None = None, gcs_urls: tuple[str, ...] = ()):
+        if not urls and not gcs_urls:
             raise ValueError("at least one --mavlink URL is needed")
         self.plant = plant
-        self.links = [open_link(u, 1, mav.MAV_COMP_ID_AUTOPILOT1, signing_key) for u in urls]
+        c = plant.config
+        self._rates = {"onboard": c.telemetry, "gcs": c.gcs_telemetry}
+        self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing_key) for u in urls]
+        self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing_key) for u in gcs_urls]
         self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
-        c = plant.config.telemetry
-        self._every = {
-            "imu": max(1, round(1.0 / (c.imu_rate_hz * plant.step_s))),
-            "position": max(1, round(1.0 / (c.position_rate_hz * plant.step_s))),
-            "status": max(1, round(1.0 / (c.status_rate_hz * plant.step_s))),
-            "heartbeat": max(1, round(1.0 / (c.heartbeat_rate_hz * plant.step_s))),
-        }
-        self._boot_wall = time.time()
+        self.forwarded = 0
 
     def close(self) -> None:
         for link in self.links:
-            link.close()
+            link.conn.close()
 
     def fds(self) -> list[int]:
-        return [link.fd for link in self.links if getattr(link, "fd", None) is not None]
+        return [link.conn.fd for link in self.links if getattr(link.conn, "fd", None) is not None]
 
     # ---- out ----------------------------------------------------------------------
-    def _send(self, method: str, *args) -> None:
+    def _send(self, method: str, *args, role: str | None = None) -> None:
         for link in self.links:
-            getattr(link.mav, method)(*args)
+            if role is None or link.role == role:
+                getattr(link.conn.mav, method)(*args)
 
     def send_statustexts(self) -> None:
         for text in self.plant.fc.events:
@@ -120,59 +170,127 @@ class MavlinkServer:
         self.plant.fc.events.clear()
 
     def heartbeat(self) -> None:
-        fc = self.plant.fc
-        main, sub = PX4_MAIN_MODE[fc.mode]
-        base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if fc.armed else 0)
-        state = mav.MAV_STATE_CRITICAL if fc.mode == Mode.AUTO_LAND and fc.failsafe_count else mav.MAV_STATE_ACTIVE if fc.armed else mav.MAV_STATE_STANDBY
-        self._send("heartbeat_send", mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, px4_custom_mode(main, sub), state)
+        method, args = self._message("HEARTBEAT")
+        self._send(method, *args)
 
     def camera_trigger(self, stamp_us: int, seq: int) -> None:
-        self._send("camera_trigger_send", stamp_us, seq)
+        self._send("camera_trigger_send", stamp_us, seq, role="onboard")
+
+    def armable(self) -> bool:
+        """What the pre-arm bit says: an ARM command now would be accepted."""
+        fc = self.plant.fc
+        return fc.armed or not (fc.mode == Mode.AUTO_LAND and not self.plant.landed())
+
+    def _geodetic(self) -> tuple[int, int, int]:
+        g, pos = self.plant.config.gps, self.plant.state.position_m
+        lat, lon, alt = enu_to_geodetic(float(pos[0]), float(pos[1]), float(pos[2]), g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
+        return round(lat * 1e7), round(lon * 1e7), round(alt * 1e3)
+
+    def _message(self, name: str) -> tuple[str, tuple]:
+        """(pymavlink send method, arguments) of a streamed message at the plant's current step."""
+        p = self.plant
+        fc = p.fc
+        if name == "HEARTBEAT":
+            main, sub = PX4_MAIN_MODE[fc.mode]
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if fc.armed else 0)
+            state = (mav.MAV_STATE_CRITICAL if fc.mode == Mode.AUTO_LAND and fc.failsafe_count
+                     else mav.MAV_STATE_ACTIVE if fc.armed else mav.MAV_STATE_STANDBY)
+            return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, px4_custom_mode(main, sub), state)
+        if name == "SYSTEM_TIME":
+            return "system_time_send", (int(time.time() * 1e6), p.time_ms)
+        if name == "TIMESYNC":
+            return "timesync_send", (0, p.time_us * 1000)
+        if name == "SYS_STATUS":
+            present = _SENSORS | mav.MAV_SYS_STATUS_PREARM_CHECK
+            health = _SENSORS | (mav.MAV_SYS_STATUS_PREARM_CHECK if self.armable() else 0)
+            errors = min(self.rejected.total(), 65535)
+            return "sys_status_send", (present, present, health, 0, 16800, -1, -1, 0, errors, 0, 0, 0, 0)
+        if name == "EXTENDED_SYS_STATE":
+            landed = (mav.MAV_LANDED_STATE_ON_GROUND if p.on_ground else mav.MAV_LANDED_STATE_LANDING if fc.mode == Mode.AUTO_LAND
+                      else mav.MAV_LANDED_STATE_IN_AIR)
+            return "extended_sys_state_send", (mav.MAV_VTOL_STATE_UNDEFINED, landed)
+        if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"):
+            imu = p.imu_sample
+            rates, q_ned = flu_to_frd(imu.gyro_rad_s), quat_enu_flu_to_ned_frd(p.state.quat)
+            if name == "ATTITUDE":
+                return "attitude_send", (p.time_ms, *euler_ned_frd(q_ned), *rates)
+            if name == "ATTITUDE_QUATERNION":
+                return "attitude_quaternion_send", (p.time_ms, *q_ned, *rates)
+            accel = flu_to_frd(imu.accel_m_s2)
+            return "highres_imu_send", (p.time_us, *accel, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0, 20.0, 0b111111)
+        pos, vel = enu_to_ned(p.state.position_m), enu_to_ned(p.state.velocity_m_s)
+        if name == "LOCAL_POSITION_NED":
+            return "local_position_ned_send", (p.time_ms, *pos, *vel)
+        heading_cdeg = round(math.degrees(math.pi / 2 - yaw_of(p.state.quat)) % 360.0 * 100) % 36000
+        lat, lon, alt_mm = self._geodetic()
+        if name == "GLOBAL_POSITION_INT":
+            v_cm = [round(v * 100) for v in vel]
+            return "global_position_int_send", (p.time_ms, lat, lon, alt_mm, round(-pos[2] * 1000), *v_cm, heading_cdeg)
+        if name == "GPS_RAW_INT":
+            speed_cm = round(math.hypot(vel[0], vel[1]) * 100)
+            course = round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100) % 36000 if speed_cm else 65535
+            return "gps_raw_int_send", (p.time_us, mav.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 80, 120, speed_cm, course, 12)
+        if name == "HOME_POSITION":
+            g = p.config.gps
+            return "home_position_send", (round(g.origin_lat_deg * 1e7), round(g.origin_lon_deg * 1e7), round(g.origin_alt_m * 1e3),
+                                          0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, p.time_us)
+        raise KeyError(name)
 
     def send_step(self) -> None:
-        """Telemetry due at the plant's current step."""
-        p, k = self.plant, self.plant.k
-        if k % self._every["heartbeat"] == 0:
-            self.heartbeat()
-            self._send("system_time_send", int(time.time() * 1e6), p.time_ms)
-            self._send("timesync_send", 0, p.time_us * 1000)
-        if k % self._every["status"] == 0:
-            sensors = mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            errors = min(self.rejected.total(), 65535)
-            self._send("sys_status_send", sensors, sensors, sensors, 0, 16800, -1, -1, 0, errors, 0, 0, 0, 0)
-        if k % self._every["imu"] == 0:
-            s, imu = p.state, p.imu_sample
-            q_ned = quat_enu_flu_to_ned_frd(s.quat)
-            roll, pitch, yaw = euler_ned_frd(q_ned)
-            rates = flu_to_frd(imu.gyro_rad_s)
-            accel = flu_to_frd(imu.accel_m_s2)
-            self._send("attitude_send", p.time_ms, roll, pitch, yaw, *rates)
-            self._send("attitude_quaternion_send", p.time_ms, *q_ned, *rates)
-            self._send("highres_imu_send", p.time_us, *accel, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0, 20.0, 0b111111)
-        if k % self._every["position"] == 0:
-            pos, vel = enu_to_ned(p.state.position_m), enu_to_ned(p.state.velocity_m_s)
-            self._send("local_position_ned_send", p.time_ms, *pos, *vel)
+        """Telemetry due at the plant's current step, on each link at its own rates."""
+        k = self.plant.k
+        built: dict[str, tuple] = {}
+        for name, _ in STREAMS:
+            for link in self.links:
+                every = link.every[name]
+                if every and k % every == 0:
+                    if name not in built:
+                        built[name] = self._message(name)
+                    method, args = built[name]
+                    getattr(link.conn.mav, method)(*args)
         self.send_statustexts()
 
     # ---- in -------------------------------------------------------------------------
     def poll(self) -> int:
-        """Handle every message waiting on every link; returns how many were read."""
+        """Handle (and route) every message waiting on every link; returns how many were read."""
         count = 0
         for link in self.links:
             while True:
                 try:
-                    msg = link.recv_msg()
+                    msg = link.conn.recv_msg()
                 except (OSError, ValueError) as exc:
                     self._reject(f"link error: {exc}")
                     break
                 if msg is None:
                     break
                 count += 1
+                if len(self.links) > 1:
+                    self._route(link, msg)
                 self._handle(link, msg)
                 # what handling this message said goes out before the next message is read, so the
                 # order of ACKs and STATUSTEXTs on the wire never depends on how fast a peer answers
                 self.send_statustexts()
         return count
+
+    def _route(self, came_in: Link, msg) -> None:
+        """Forward ``msg`` as the MAVLink routing rules say (module docstring)."""
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if source == _SELF or msg.get_type() == "BAD_DATA":
+            return
+        came_in.seen.add(source)
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        if (target_system, target_component) == _SELF:
+            return
+        raw = None
+        for link in self.links:
+            if link is came_in:
+                continue
+            if target_system == 0 or any(s == target_system and (target_component == 0 or c == target_component)
+                                         for s, c in link.seen):
+                raw = raw or msg.get_msgbuf()
+                link.conn.write(raw)
+                self.forwarded += 1
 
     def _reject(self, reason: str) -> None:
         self.rejected(reason_key(reason), reason, "rejected_input")
@@ -235,7 +353,7 @@ class MavlinkServer:
             self.answered_step = step
 
     def _ack(self, link, msg, result: CommandResult) -> None:
-        link.mav.command_ack_send(msg.command, result.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        link.conn.mav.command_ack_send(msg.command, result.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
     def _on_command_long(self, link, msg) -> None:
         if not self._for_us(msg):
@@ -247,15 +365,58 @@ class MavlinkServer:
             result = self._set_mode(_whole(msg.param1), _whole(msg.param2), _whole(msg.param3))
         elif cmd == mav.MAV_CMD_NAV_LAND:
             result = p.fc.request_land(p.state.quat)
-        elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (cmd == mav.MAV_CMD_REQUEST_MESSAGE and _whole(msg.param1) == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
-            result = CommandResult(0)
-            self._send_autopilot_version(link)
-        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE and _whole(msg.param1) == mav.MAVLINK_MSG_ID_HEARTBEAT:
-            result = CommandResult(0)
-            self.heartbeat()
+        elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(link, _whole(msg.param1), msg.param2)
+        elif cmd == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+            result = self._get_interval(link, _whole(msg.param1))
+        elif cmd == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = self._request_message(link, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        elif cmd == mav.MAV_CMD_REQUEST_MESSAGE:
+            result = self._request_message(link, _whole(msg.param1))
         else:
             result = CommandResult(3, f"command {cmd} unsupported")
         self._ack(link, msg, result)
+
+    @staticmethod
+    def _name_of(message_id: int) -> str | None:
+        cls = mav.mavlink_map.get(message_id)
+        return cls.msgname if cls is not None else None
+
+    def _set_interval(self, link: Link, message_id: int, interval_us: float) -> CommandResult:
+        """SET_MESSAGE_INTERVAL on ``link``: interval (us) > 0 sets it (at most one per step), -1
+        stops the message, 0 restores the link's default."""
+        name = self._name_of(message_id)
+        if name not in _STREAM_NAMES or not math.isfinite(interval_us):
+            return CommandResult(mav.MAV_RESULT_DENIED, f"message {message_id} is not streamed")
+        if interval_us == -1:
+            link.every[name] = 0
+        elif interval_us == 0:
+            link.every[name] = link.defaults(self._rates[link.role], self.plant.step_s, name)
+        elif interval_us > 0:
+            link.every[name] = max(1, round(interval_us * 1e-6 / self.plant.step_s))
+        else:
+            return CommandResult(mav.MAV_RESULT_DENIED, "interval must be > 0, 0 or -1")
+        return CommandResult(mav.MAV_RESULT_ACCEPTED)
+
+    def _get_interval(self, link: Link, message_id: int) -> CommandResult:
+        name = self._name_of(message_id)
+        if name not in _STREAM_NAMES:
+            return CommandResult(mav.MAV_RESULT_DENIED, f"message {message_id} is not streamed")
+        every = link.every[name]
+        link.conn.mav.message_interval_send(message_id, round(every * self.plant.step_s * 1e6) if every else -1)
+        return CommandResult(mav.MAV_RESULT_ACCEPTED)
+
+    def _request_message(self, link: Link, message_id: int) -> CommandResult:
+        """REQUEST_MESSAGE: AUTOPILOT_VERSION, or any streamed message, once, on ``link``."""
+        if message_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send_autopilot_version(link)
+            return CommandResult(mav.MAV_RESULT_ACCEPTED)
+        name = self._name_of(message_id)
+        if name not in _STREAM_NAMES:
+            return CommandResult(mav.MAV_RESULT_DENIED, f"message {message_id} cannot be requested")
+        method, args = self._message(name)
+        getattr(link.conn.mav, method)(*args)
+        return CommandResult(mav.MAV_RESULT_ACCEPTED)
 
     def _set_mode(self, base_mode: int, main: int, sub: int) -> CommandResult:
         if not base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -274,11 +435,11 @@ class MavlinkServer:
     def _send_autopilot_version(self, link) -> None:
         caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
-        link.mav.autopilot_version_send(caps, 0x010E0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
+        link.conn.mav.autopilot_version_send(caps, 0x010E0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
 
     def _on_timesync(self, link, msg) -> None:
         if msg.tc1 == 0:
-            link.mav.timesync_send(self.plant.time_us * 1000, msg.ts1)
+            link.conn.mav.timesync_send(self.plant.time_us * 1000, msg.ts1)
 
     # ---- parameters ---------------------------------------------------------------
     def _param_value(self, param: _Param) -> float:
@@ -294,7 +455,7 @@ class MavlinkServer:
 
     def _send_param(self, link, index: int) -> None:
         param = PARAMS[index]
-        link.mav.param_value_send(param.name.encode(), self._param_value(param), mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
+        link.conn.mav.param_value_send(param.name.encode(), self._param_value(param), mav.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
 
     def _find_param(self, name, index: int) -> int | None:
         name = name.decode() if isinstance(name, bytes) else name

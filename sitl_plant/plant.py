@@ -60,8 +60,11 @@ class Plant:
         self.frame_seq = 0
         self.camera_stalled_until_s = -1.0
         self.release_time_us: int | None = None
-        self.last_thrust_n = 0.0
-        self.last_torque_nm = np.zeros(3)
+        self.last_thrust_n = 0.0  # realised by the rotors in the last step (N, +z body)
+        self.last_torque_nm = np.zeros(3)  # realised (N m, FLU)
+        self.commanded_thrust_n = 0.0  # what the flight controller asked of the mixer in the last step
+        self.commanded_torque_nm = np.zeros(3)
+        self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
         self.imu_sample = self.imu.sample(self.state.omega_rad_s, self._rest_specific_force())
 
@@ -114,6 +117,7 @@ class Plant:
         """Run the FC on this step's IMU sample, integrate one step, sample the IMU again."""
         dt = self.step_s
         thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, dt)
+        self.commanded_thrust_n, self.commanded_torque_nm = thrust, torque
         if self.held and self.fc.armed and self.fc.mode == Mode.OFFBOARD:
             self.held = False
             self.release_time_us = self.time_us
@@ -124,6 +128,7 @@ class Plant:
             return
         thrust, torque, saturated = self.mixer.realise(thrust, torque)
         self.saturated_steps += saturated
+        self.last_saturated = bool(saturated)
         self.last_thrust_n, self.last_torque_nm = thrust, torque
         before = self.state
         after = step(before, self.config.vehicle, thrust, torque, dt)

@@ -18,6 +18,10 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      the frame of that step's CAMERA_TRIGGER makes the run deterministic;
 4. advance the plant one step.
 
+Every physics step's truth, command and setpoint goes out in batches on
+``<ns>/truth/steps`` (:mod:`sitl_plant.step_record`), at the rate of
+``<ns>/truth/pose``. SIGHUP is logged and ignored.
+
 Exit codes: 0 on SIGINT/SIGTERM or --duration reached, 2 bad arguments or
 configuration, 3 a port or endpoint could not be opened.
 """
@@ -38,7 +42,7 @@ import zenoh
 
 from companion import __version__, topics
 from companion.health import StatusFile
-from companion.logs import LOG_LEVELS, configure_logging
+from companion.logs import add_verbosity_flags, configure_logging, level_of, log_event
 from companion.image_wire import CameraInfo, encode_frame
 from companion.mavlink_io import load_signing_key
 from companion.tomlconfig import ConfigError
@@ -46,6 +50,7 @@ from companion.zenoh_session import open_session
 from sitl_plant.config import PlantConfig, load_plant_config
 from sitl_plant.mavlink_server import MavlinkServer
 from sitl_plant.plant import Plant
+from sitl_plant.step_record import encode_rows, step_row
 
 __all__ = ["main", "serve"]
 
@@ -67,6 +72,8 @@ class CameraPublisher:
         self.info = session.declare_publisher(topics.camera_info(ns), encoding=json_encoding)
         self.truth = session.declare_publisher(topics.truth_pose(ns), encoding=json_encoding)
         self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)
+        self.steps = session.declare_publisher(topics.truth_steps(ns), encoding=zenoh.Encoding("application/octet-stream"))
+        self.rows: list[list[float]] = []
         cam = config.camera
         self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
 
@@ -85,6 +92,17 @@ class CameraPublisher:
             "setpoints_received": plant.fc.setpoints_received, "failsafe_count": plant.fc.failsafe_count,
             "release_time_us": plant.release_time_us,
         }).encode())
+
+    def record_step(self, row: list[float], batch: int) -> None:
+        """Collect a :mod:`sitl_plant.step_record` row; publish every ``batch`` rows."""
+        self.rows.append(row)
+        if len(self.rows) >= batch:
+            self.flush_steps()
+
+    def flush_steps(self) -> None:
+        if self.rows:
+            self.steps.put(encode_rows(self.rows))
+            self.rows = []
 
     def publish_event(self, time_us: int, text: str) -> None:
         self.events.put(json.dumps({"time_us": time_us, "text": text}).encode())
@@ -183,7 +201,7 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
     with ExitStack() as stack:
         try:
             session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect))
-            server = MavlinkServer(config.mavlink.urls, plant, signing_key)
+            server = MavlinkServer(config.mavlink.urls, plant, signing_key, config.mavlink.gcs_urls)
         except Exception as exc:  # zenoh and sockets raise many types for a busy port
             log.error("cannot open endpoints: %s", exc)
             return 3
@@ -194,8 +212,8 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
             pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report)
         else:
             pacer = RealtimePacer(server, plant.step_s, stop, report)
-        log.info("sitl-plant up: clock=%s mavlink=%s zenoh=%s listen=%s connect=%s case=%s",
-                 config.clock.mode, ",".join(config.mavlink.urls), config.zenoh.namespace,
+        log.info("sitl-plant up: clock=%s mavlink=%s gcs=%s zenoh=%s listen=%s connect=%s case=%s",
+                 config.clock.mode, ",".join(config.mavlink.urls), ",".join(config.mavlink.gcs_urls) or "none", config.zenoh.namespace,
                  ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
         while not stop.requested and (duration_s is None or plant.time_s < duration_s):
             frame = plant.render() if plant.frame_due() else None
@@ -213,7 +231,10 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
             publish()
             report()
             pacer.wait_step(plant.k, publish)
+            began_s, state = plant.time_s, plant.state
             plant.advance()
+            camera.record_step(step_row(began_s, state, plant), truth_every)
+        camera.flush_steps()
         server.send_statustexts()
         log.info("sitl-plant stopping at t=%.3f s: setpoints=%d rejected=%s touchdowns=%s",
                  plant.time_s, plant.fc.setpoints_received, dict(server.rejected.counts), plant.touchdown_speeds_m_s)
@@ -225,7 +246,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("--config", help="plant TOML (default: built-in defaults)")
     parser.add_argument("--case", help="case TOML: world and start pose (default: on the ground below Point A)")
-    parser.add_argument("--mavlink", action="append", metavar="URL", help="pymavlink URL, repeatable (udpin:, udpout:, tcpin:, ...)")
+    parser.add_argument("--mavlink", action="append", metavar="URL",
+                        help="onboard link (the companion), repeatable; pymavlink URL (udpin:, udpout:, tcpin:, ...); "
+                             "default udpout:127.0.0.1:14540")
+    gcs = parser.add_mutually_exclusive_group()
+    gcs.add_argument("--gcs", action="append", metavar="URL",
+                     help="ground-station link at ground-station rates, repeatable; default udpout:127.0.0.1:14550 (QGroundControl)")
+    gcs.add_argument("--no-gcs", action="store_true", help="no ground-station link")
     parser.add_argument("--clock", choices=["lockstep", "realtime"])
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
@@ -234,7 +261,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--frame-encoding", choices=["raw", "jpeg", "ros2"])
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--duration", type=float, help="stop after this much sim time (s)")
-    parser.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
+    add_verbosity_flags(parser)
     parser.add_argument("--log-file", help="also append the log lines to this file")
     parser.add_argument("--status-file", help="rewritten about once a second: liveness for a container HEALTHCHECK")
     return parser
@@ -243,6 +270,8 @@ def _parser() -> argparse.ArgumentParser:
 def _apply_flags(config: PlantConfig, args) -> PlantConfig:
     if args.mavlink:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, urls=tuple(args.mavlink)))
+    if args.gcs or args.no_gcs:
+        config = dc.replace(config, mavlink=dc.replace(config.mavlink, gcs_urls=tuple(args.gcs or ())))
     if args.signing_key:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, signing_key_file=args.signing_key))
     if args.clock:
@@ -266,7 +295,7 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    configure_logging(args.log_level, args.log_file)
+    configure_logging(level_of(args), args.log_file)
     try:
         config = _apply_flags(load_plant_config(args.config, args.case), args)
         if config.mavlink.signing_key_file:
@@ -277,6 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGHUP, lambda signum, frame: log_event(
+        log, "sighup", logging.WARNING, action="ignored", reason="the plant has no reloadable settings; restart it to apply a new config"))
     return serve(config, stop, args.duration, args.status_file)
 
 

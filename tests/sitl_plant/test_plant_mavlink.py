@@ -230,3 +230,81 @@ def test_mavlink_frd_ned_telemetry_converts_back_to_the_ground_truth(plant):
     np.testing.assert_allclose(ned_to_enu(np.array([pos.x, pos.y, pos.z])), start.position_m, atol=1e-6)
     att = wait_for(link, "ATTITUDE", 2.0)
     assert att.yaw == pytest.approx(math.pi / 2 - start.yaw_rad, abs=1e-6)  # NED heading of an ENU yaw
+
+
+def test_sys_status_and_extended_sys_state_say_what_a_client_checks_before_arming(plant):
+    link, _ = plant
+    status = wait_for(link, "SYS_STATUS", 3.0)
+    sensors = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+               | mav.MAV_SYS_STATUS_SENSOR_GPS)
+    for bits in (status.onboard_control_sensors_present, status.onboard_control_sensors_enabled, status.onboard_control_sensors_health):
+        assert bits & sensors == sensors
+    assert status.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK  # armable
+    assert wait_for(link, "EXTENDED_SYS_STATE", 3.0).landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+    gps = wait_for(link, "GPS_RAW_INT", 3.0)
+    assert gps.fix_type == mav.GPS_FIX_TYPE_3D_FIX and gps.satellites_visible >= 8
+
+
+def test_global_position_and_home_are_the_truth_around_the_gps_origin(plant):
+    link, _ = plant
+    _command(link, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION, math.nan, math.nan)
+    home = wait_for(link, "HOME_POSITION", 3.0)
+    assert (home.latitude, home.longitude, home.altitude) == (473977420, 85455940, 488000)  # PX4 SITL's default home
+    local = wait_for(link, "LOCAL_POSITION_NED", 3.0)
+    glob = wait_for(link, "GLOBAL_POSITION_INT", 3.0)
+    assert glob.relative_alt == pytest.approx(-local.z * 1000, abs=2)  # on the ground, standing on its gear
+    assert glob.alt == pytest.approx(488000 - local.z * 1000, abs=2)
+    assert abs(glob.lat - home.latitude) <= 1 and abs(glob.lon - home.longitude) <= 1  # below Point A = the origin
+
+
+def _message_interval(link, message_id: int) -> int:
+    link.mav.command_long_send(1, 1, mav.MAV_CMD_GET_MESSAGE_INTERVAL, 0, message_id, 0, 0, 0, 0, 0, 0)
+    return wait_for(link, "MESSAGE_INTERVAL", 3.0, lambda m: m.message_id == message_id).interval_us
+
+
+def test_set_message_interval_changes_one_message_on_the_asking_link_and_get_reads_it_back(plant):
+    link, _ = plant
+    ack = _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 10_000, math.nan)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, -1).result == mav.MAV_RESULT_ACCEPTED
+    assert _message_interval(link, mav.MAVLINK_MSG_ID_HIGHRES_IMU) == 10_000
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_MISSION_ITEM_INT, 1e5).result == mav.MAV_RESULT_DENIED
+    time.sleep(0.3)
+    while link.recv_msg() is not None:
+        pass
+    counts: dict[str, int] = {}
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        msg = link.recv_match(blocking=True, timeout=0.05)
+        if msg is not None:
+            counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    assert counts.get("HIGHRES_IMU", 0) / 2.0 == pytest.approx(100.0, rel=0.15)
+    assert "ATTITUDE" not in counts
+    assert counts["ATTITUDE_QUATERNION"] / 2.0 == pytest.approx(1000.0, rel=0.15)  # the others keep their rate
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 0).result == mav.MAV_RESULT_ACCEPTED
+    assert _message_interval(link, mav.MAVLINK_MSG_ID_HIGHRES_IMU) == 1000  # the link's default again
+
+
+def test_messages_are_routed_between_links_by_their_target():
+    onboard_port, gcs_port = free_port(), free_port()
+    with running(plant_args(onboard_port, free_tcp_port(), "--gcs", f"udpin:127.0.0.1:{gcs_port}")) as proc:
+        companion = gcs_link(onboard_port, 1, 191)
+        ground = gcs_link(gcs_port, 255, 190)
+        try:
+            hello(companion)
+            hello(ground)
+            companion.mav.statustext_send(mav.MAV_SEVERITY_INFO, b"from the companion")  # broadcast: forwarded
+            text = wait_for(ground, "STATUSTEXT", 5.0, lambda m: m.get_srcComponent() == 191)
+            assert text.text == "from the companion" and text.get_srcSystem() == 1
+            ground.mav.command_long_send(1, 191, mav.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0)  # to 1/191: forwarded
+            cmd = wait_for(companion, "COMMAND_LONG", 5.0, lambda m: m.get_srcSystem() == 255)
+            assert (cmd.target_system, cmd.target_component, cmd.command) == (1, 191, mav.MAV_CMD_DO_SET_SERVO)
+            ground.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
+            wait_for(ground, "COMMAND_ACK", 3.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE)
+            with pytest.raises(AssertionError):  # to 1/1: handled by the plant, not forwarded
+                wait_for(companion, "COMMAND_LONG", 1.0, lambda m: m.command == mav.MAV_CMD_REQUEST_MESSAGE)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}\n{proc.output()}") from None
+        finally:
+            companion.close()
+            ground.close()
