@@ -185,8 +185,11 @@ class Companion:
         if result.problem is not None:
             self.once(*result.problem)
         f = result.new_features
-        if f is not None and self.features_pub is not None:
-            self.features_pub.put(json.dumps({"stamp_ns": f.stamp_ns, "s": f.s.tolist(), "points": f.points.tolist()}).encode())
+        if f is not None:
+            if log.isEnabledFor(logging.DEBUG):
+                log_event(log, "features", logging.DEBUG, stamp_ns=f.stamp_ns, s=",".join(f"{v:.5f}" for v in f.s))
+            if self.features_pub is not None:
+                self.features_pub.put(json.dumps({"stamp_ns": f.stamp_ns, "s": f.s.tolist(), "points": f.points.tolist()}).encode())
         if result.command is not None:
             link.send_setpoint(time_us, result.command)
             self.setpoints_sent += 1

@@ -161,6 +161,8 @@ class MavlinkFcuLink:
                 return events
             if msg is None:
                 return events
+            if self.tlog is not None:
+                self.tlog.write(msg)
             try:
                 event = self._event(msg)
             except (TypeError, ValueError, AttributeError) as exc:  # a message we cannot read must not stop us

@@ -75,12 +75,13 @@ class Tlog:
         self.file = open(path, "ab")
 
     def attach(self, link) -> None:
-        """Log what ``link`` receives (pymavlink's own logfile hook) and what it sends."""
-        link.logfile = self.file
-        link.mav.set_send_callback(self._sent)
+        """Log every message ``link`` sends; :meth:`write` logs a received one (pymavlink's own
+        ``logfile`` hook is skipped by its UDP links)."""
+        link.mav.set_send_callback(self.write)
 
-    def _sent(self, msg) -> None:
-        if not self.file.closed:
+    def write(self, msg) -> None:
+        """Log ``msg`` now (BAD_DATA is not a packet and is not logged)."""
+        if not self.file.closed and msg.get_type() != "BAD_DATA":
             self.file.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + msg.get_msgbuf())
 
     def close(self) -> None:

@@ -7,7 +7,8 @@
 #   docker-compose -f docker/compose.yaml down
 #
 # The run folder, RUNS_DIR/<case>-compose/ (RUNS_DIR defaults to runs/ at the repository root),
-# gets both configs, both logs, summary.json, figure.png and telemetry.npz. Start order: recorder
+# gets both configs, both logs, companion.tlog, summary.json, figure.png, telemetry.npz and bag/.
+# Start order: recorder
 # (healthy once it listens and subscribes), then the plant (healthy once it steps), then the
 # companion; the recorder's exit ends the run and compose stops the others (SIGTERM).
 version: "2.4"
@@ -45,7 +46,7 @@ services:
   companion:
     <<: *service
     command: ["ibvs-companion", "--config", "/runs/${CASE:-case1}-compose/companion.toml", "--status-file", "/tmp/status.json",
-              "--log-file", "/runs/${CASE:-case1}-compose/companion.log"]
+              "--log-file", "/runs/${CASE:-case1}-compose/companion.log", "--tlog", "/runs/${CASE:-case1}-compose/companion.tlog"]
     stop_grace_period: 5s      # SIGTERM -> LAND request -> exit 0 well within it
     depends_on:
       plant: {condition: service_healthy}

@@ -23,19 +23,20 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from tqdm import tqdm
-
 from companion import __version__
+from companion.mavlink_url import check_url
 from companion.tomlconfig import ConfigError
 from ibvs_sitl.case import load_case
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
 from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
+from ibvs_sitl.progress import Progress
 from ibvs_sitl.shipped import case_names, configs_dir, copy_configs, resolve_case
 
 __all__ = ["main", "format_table"]
@@ -56,26 +57,18 @@ def format_table(summary: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _progress_bar(total_s: float, show: bool) -> tqdm:
-    """Sim-time progress on stderr: smooth on a terminal, a line every 5 s in a log."""
-    return tqdm(total=total_s, unit="sim s", file=sys.stderr, disable=not show,
-                mininterval=0.2 if sys.stderr.isatty() else 5.0,
-                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}{postfix}]")
-
-
 def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool) -> tuple[dict, Path]:
     case = load_case(case_path)
     if duration is not None:
         case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
-    bar = _progress_bar(case.info.duration_s, show)
+    bar = Progress(case.info.name, case.info.duration_s, show)
     started = time.perf_counter()
 
     def progress(sim_time_s: float) -> None:
-        bar.update(sim_time_s - bar.n)
-        bar.set_postfix_str(f"{sim_time_s / max(time.perf_counter() - started, 1e-9):.1f}x real time", refresh=False)
+        bar.update(sim_time_s, rtf=sim_time_s / max(time.perf_counter() - started, 1e-9))
 
     run = simulate(case, progress)
-    bar.update(case.info.duration_s - bar.n)
+    bar.update(case.info.duration_s)
     bar.close()
     summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process", case.controller_mode)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
@@ -83,15 +76,9 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
 
 
 def _sitl(case_path: str, options: SitlOptions, out_root: Path, show: bool) -> tuple[dict, Path]:
-    bar = _progress_bar(1.0, show)
-
-    def progress(sim_s: float, total_s: float, rtf: float) -> None:
-        bar.total = total_s
-        bar.update(min(sim_s, total_s) - bar.n)
-        bar.set_postfix_str(f"{rtf:.2f}x real time", refresh=False)
-
+    bar = Progress(Path(case_path).stem, options.duration_s or 1.0, show)
     try:
-        return run_sitl(case_path, options, out_root, progress)
+        return run_sitl(case_path, options, out_root, bar.update)
     finally:
         bar.close()
 
@@ -109,7 +96,13 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
-    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    run.add_argument("--gcs", action="append", metavar="URL", default=[],
+                     help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
+                          "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
+    run.add_argument("--no-progress", action="store_true", help="hide the progress output")
+    loud = run.add_mutually_exclusive_group()
+    loud.add_argument("-q", "--quiet", action="store_true", help="no progress output (the summary is still printed)")
+    loud.add_argument("-v", "--verbose", action="store_true", help="the two processes log at DEBUG (their logs are in the run folder)")
     batch = sub.add_parser("batch", help="run cases in parallel and write a reproduction report")
     batch.add_argument("cases", nargs="*", help="case names or files (default: the paper's Cases 1-7 and case1-level)")
     batch.add_argument("--jobs", type=int, default=2)
@@ -146,10 +139,19 @@ def _init(dest: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     if getattr(args, "duration", None) is not None and not args.duration > 0:
-        print("ibvs-sitl: --duration must be > 0", file=sys.stderr)
-        return 2
+        parser.error("--duration must be > 0")
+    if getattr(args, "jobs", 1) < 1:
+        parser.error("--jobs must be >= 1")
+    for url in getattr(args, "gcs", []):
+        try:
+            check_url(url)
+        except ValueError as exc:
+            parser.error(f"--gcs: {exc}")
+    signal.signal(signal.SIGHUP, lambda signum, frame: print(
+        "ibvs-sitl: SIGHUP ignored (the run goes on; Ctrl-C or SIGTERM stops it)", file=sys.stderr, flush=True))
     try:
         if args.command == "cases":
             return _list_cases()
@@ -168,14 +170,15 @@ def main(argv: list[str] | None = None) -> int:
             out = Path(args.out)
             report = Path(args.report) if args.report else out / "reproduction.md"
             return run_batch([str(resolve_case(c)) for c in args.cases], args.jobs, out, report, args.duration)
-        show = not args.no_progress and not args.json
+        show = not (args.no_progress or args.quiet or args.json)
         case_path = str(resolve_case(args.case))
         load_case(case_path)
         if args.in_process:
             summary, folder = _in_process(case_path, args.duration, Path(args.out), show)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
-                                  zenoh_router=args.zenoh_router)
+                                  zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
+                                  log_level="DEBUG" if args.verbose else "INFO")
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

@@ -8,13 +8,14 @@ plant listens for MAVLink on UDP 14540, the companion sends to
 runs on TCP 7447, as ``ibvs-sitl run --zenoh-router`` does), subscribes, and
 only then reports itself healthy so that compose starts the plant and then the
 companion. It waits for the release and the case's duration (or
-``--duration``) and writes ``summary.json``, ``figure.png`` and
-``telemetry.npz`` into ``DIR``. Its exit ends the compose run.
+``--duration``) and writes ``summary.json``, ``figure.png``, ``telemetry.npz``
+and ``bag/`` into ``DIR`` (the companion writes ``companion.tlog`` there). Its exit ends the compose run.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
+import shutil
 import time
 from pathlib import Path
 
@@ -40,13 +41,14 @@ def prepare(case_path: str | Path, folder: Path, plant_host: str = "plant", rout
     plant = plant_config_for(case, realtime=realtime)
     companion = companion_config_for(case, output_mode=output_mode, realtime=realtime)
     plant = dc.replace(
-        plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:0.0.0.0:{MAVLINK_PORT}",)),
+        plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:0.0.0.0:{MAVLINK_PORT}",), gcs_urls=()),
         zenoh=dc.replace(plant.zenoh, mode="client", listen=(), connect=(f"tcp/{router_host}:{ZENOH_PORT}",), namespace=NAMESPACE))
     companion = dc.replace(
         companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:{plant_host}:{MAVLINK_PORT}"),
         zenoh=dc.replace(companion.zenoh, mode="client", listen=(), connect=(f"tcp/{router_host}:{ZENOH_PORT}",), namespace=NAMESPACE))
-    for stale in ("summary.json", "figure.png", "telemetry.npz"):
+    for stale in ("summary.json", "figure.png", "telemetry.npz", "companion.tlog"):
         (folder / stale).unlink(missing_ok=True)
+    shutil.rmtree(folder / "bag", ignore_errors=True)
     return write_configs(case, case_path, plant, companion, folder)
 
 
@@ -60,7 +62,7 @@ def record(case_path: str | Path, folder: Path, duration_s: float | None = None,
     status = StatusFile(status_file, "ibvs-sitl record")
     started = time.perf_counter()
     with open_session("router", listen=[f"tcp/0.0.0.0:{ZENOH_PORT}"]) as session:
-        obs: Observer = observe(session, NAMESPACE)
+        obs: Observer = observe(session, NAMESPACE, plant_config_for(case, realtime=realtime).frames.encoding)
 
         def check() -> None:
             status.update(state="released" if obs.release_time_s() is not None else "waiting",

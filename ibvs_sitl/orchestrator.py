@@ -5,10 +5,16 @@ process into the run folder (``plant.toml``, ``companion.toml``: the case's
 world, target and controller, the free loopback ports, a namespace of the
 run's own so runs in parallel never meet), starts each process with
 ``--config`` only, lockstep by default, and observes
-``<ns>/truth/pose`` (50 Hz ground truth), ``<ns>/companion/features`` and
-``<ns>/plant/events``. Case time 0 is the release: the plant holds the vehicle
+``<ns>/truth/pose`` (50 Hz ground truth and counters), ``<ns>/truth/steps``
+(every physics step), ``<ns>/companion/features``, ``<ns>/plant/events`` and
+the camera frames. Case time 0 is the release: the plant holds the vehicle
 at the case's start until the companion has it armed in OFFBOARD. The run
-stops at the case's duration after that; every process it started is ended on
+stops at the case's duration after that. The run folder gets both configs and
+logs, ``companion.tlog`` (the companion's MAVLink link, both directions),
+``telemetry.npz`` (every control step: truth, commanded and realised thrust
+and torque, saturation, the setpoint; the features held), ``bag/`` (a ROS 2
+bag in MCAP storage, :mod:`ibvs_sitl.mcap_log`), ``summary.json`` and
+``figure.png``. Every process it started is ended on
 success, failure and Ctrl-C, and a child that dies is reported with its exit
 code and the last lines of its log.
 
@@ -19,7 +25,9 @@ the orchestrator opens, the two processes in client mode.
 
 from __future__ import annotations
 
+import dataclasses as dc
 import json
+import shutil
 import socket
 import sys
 import threading
@@ -30,20 +38,21 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
-import dataclasses as dc
-
 import numpy as np
 
 from companion import topics
+from companion.image_wire import FrameError, decode_frame
 from companion.tomlconfig import to_toml
 from companion.zenoh_session import open_session
 from ibvs_sitl.case import Case, load_case
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
+from ibvs_sitl.mcap_log import write_bag
 from ibvs_sitl.metrics import summarize
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
 from ibvs_sitl.trajectory import Trajectory
+from sitl_plant.step_record import columns, decode_rows
 
 __all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder"]
 
@@ -52,24 +61,55 @@ _START_TIMEOUT_S = 90.0
 
 @dataclass(frozen=True)
 class SitlOptions:
-    """How to run: output mode, duration override (s), real-time clock, Zenoh router, configs."""
+    """How to run: output mode, duration override (s), real-time clock, Zenoh router, ground-station
+    links of the plant (pymavlink URLs), the processes' log level, configs."""
 
     output_mode: str = "rates"
     duration_s: float | None = None
     realtime: bool = False
     zenoh_router: bool = False
+    gcs_urls: tuple[str, ...] = ()
+    log_level: str = "INFO"
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
 
 @dataclass
 class Observer:
-    """JSON samples of a run's Zenoh topics: truth (50 Hz), companion features, plant events."""
+    """A run's Zenoh topics: truth (50 Hz JSON), step batches ((n, WIDTH) arrays), companion
+    features, plant events, camera frames ((stamp ns, payload) in the plant's ``encoding``)."""
 
+    encoding: str = "raw"
     truth: list = field(default_factory=list)
+    steps: list = field(default_factory=list)
     features: list = field(default_factory=list)
     events: list = field(default_factory=list)
+    frames: list = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def on_steps(self, sample) -> None:
+        rows = decode_rows(sample.payload.to_bytes())
+        with self.lock:
+            self.steps.append(rows)
+
+    def on_frame(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self.lock:
+            self.frames.append(payload)
+
+    def images(self, t0_s: float, t_end_s: float) -> list[tuple[int, np.ndarray]]:
+        """(stamp ns, image) of the frames stamped in [t0_s, t_end_s]; undecodable ones are skipped."""
+        with self.lock:
+            payloads = list(self.frames)
+        out = []
+        for payload in payloads:
+            try:
+                frame = decode_frame(payload, self.encoding)
+            except FrameError:
+                continue
+            if t0_s - 1e-9 <= frame.stamp_ns * 1e-9 <= t_end_s + 1e-9:
+                out.append((frame.stamp_ns, frame.image))
+        return out
 
     def subscriber(self, into: list) -> Callable:
         def on_sample(sample):
@@ -90,23 +130,29 @@ class Observer:
 
 
 def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
+    """The run between the release ``t0`` and ``t_end`` (sim s) at every control step, and extras:
+    ``failsafe_events``, ``saturated_steps``, ``steps`` (the step columns of the window)."""
     with obs.lock:
         truth = [r for r in obs.truth if t0 - 1e-9 <= r["time_us"] * 1e-6 <= t_end + 1e-9]
+        rows = np.concatenate(obs.steps) if obs.steps else np.zeros((0, 1))
         features = [f for f in obs.features if f["stamp_ns"] * 1e-9 >= t0 - 0.05]
         events = list(obs.events)
         first = next(r for r in obs.truth if r["time_us"] * 1e-6 >= t0 - 1e-9)
+    steps = columns(rows)
+    window = (steps["time_s"] >= t0 - 1e-9) & (steps["time_s"] <= t_end + 1e-9)
+    steps = {name: values[window] for name, values in steps.items()}
     desired = case.desired_features()
-    t = np.array([r["time_us"] for r in truth]) * 1e-6
+    t = steps["time_s"]
     used = [f for f in features if "s" in f]
     used_t = np.array([f["stamp_ns"] for f in used]) * 1e-9
     held = np.array([used[max(int(np.searchsorted(used_t, x, side="right")) - 1, 0)]["s"] for x in t]) if used else np.tile(desired.s_star, (len(t), 1))
     after = [f for f in used if t0 <= f["stamp_ns"] * 1e-9 <= t_end]
     last = truth[-1]
-    position = np.array([r["position_enu_m"] for r in truth])
+    position = steps["position_enu_m"]
     run = Trajectory(
-        time_s=t - t0, position_m=position, quat=np.array([r["quat_enu_flu"] for r in truth]), features=held,
-        thrust_n=np.array([r["thrust_n"] for r in truth]), torque_nm=np.array([r["torque_nm"] for r in truth]),
-        saturated=np.zeros(len(truth), dtype=bool), image_time_s=np.array([f["stamp_ns"] * 1e-9 - t0 for f in after]),
+        time_s=t - t0, position_m=position, quat=steps["quat_enu_flu"], features=held,
+        thrust_n=steps["thrust_n"], torque_nm=steps["torque_flu_nm"], saturated=steps["saturated"] > 0.5,
+        image_time_s=np.array([f["stamp_ns"] * 1e-9 - t0 for f in after]),
         image_points=np.array([f["points"] for f in after]), s_star=desired.s_star,
         goal_position_m=np.array(case.goal.position_m), goal_yaw_rad=case.goal.yaw_rad,
         control_steps=last["setpoints_received"] - first["setpoints_received"],
@@ -116,13 +162,19 @@ def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Tra
     )
     failsafes = [f"{e['time_us'] * 1e-6 - t0:.3f} s: {e['text']}" for e in events
                  if e["time_us"] * 1e-6 >= t0 and any(w in e["text"] for w in ("failsafe", "disarm", "touchdown", "fault"))]
-    return run, {"failsafe_events": failsafes, "saturated_steps": last["saturated_steps"] - first["saturated_steps"]}
+    return run, {"failsafe_events": failsafes, "saturated_steps": last["saturated_steps"] - first["saturated_steps"],
+                 "steps": steps, "features": [f for f in used if t0 - 1e-9 <= f["stamp_ns"] * 1e-9 <= t_end + 1e-9]}
 
 
-def write_run_folder(case: Case, run: Trajectory, summary: dict, folder: Path) -> Path:
-    """telemetry.npz, summary.json and figure.png of a run into ``folder``."""
+_STEP_EXTRAS = ("velocity_enu_m_s", "omega_flu_rad_s", "commanded_thrust_n", "commanded_torque_flu_nm", "armed", "offboard",
+                "setpoint_kind", "setpoint")
+"""Step columns that telemetry.npz carries beside the :class:`Trajectory` fields (sitl_plant.step_record)."""
+
+
+def write_run_folder(case: Case, run: Trajectory, summary: dict, folder: Path, extra: dict | None = None) -> Path:
+    """telemetry.npz (the run's fields and the ``extra`` arrays), summary.json and figure.png into ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(folder / "telemetry.npz", **{f.name: getattr(run, f.name) for f in fields(run)})
+    np.savez_compressed(folder / "telemetry.npz", **{f.name: getattr(run, f.name) for f in fields(run)}, **(extra or {}))
     (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     desired = case.camera.normalized(case.landmarks.array, np.array(case.goal.position_m), case.goal.quat)
     write_figure(run, case.camera, desired, f"{case.info.name} ({summary['output_mode']}): {case.info.description}",
@@ -139,10 +191,12 @@ def write_configs(case: Case, case_path: str | Path, plant, companion, folder: P
     return paths
 
 
-def observe(session, namespace: str) -> Observer:
-    """An :class:`Observer` of the run's truth, features and events on ``session``."""
-    obs = Observer()
+def observe(session, namespace: str, encoding: str = "raw") -> Observer:
+    """An :class:`Observer` of the run's truth, steps, features, events and frames on ``session``."""
+    obs = Observer(encoding)
     session.declare_subscriber(topics.truth_pose(namespace), obs.subscriber(obs.truth))
+    session.declare_subscriber(topics.truth_steps(namespace), obs.on_steps)
+    session.declare_subscriber(topics.camera_image(namespace), obs.on_frame)
     session.declare_subscriber(topics.companion_features(namespace), obs.subscriber(obs.features))
     session.declare_subscriber(topics.plant_events(namespace), obs.subscriber(obs.events))
     return obs
@@ -174,7 +228,12 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     run, extra = _trajectory(case, obs, t0, t0 + duration_s)
     summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode)
     summary["failsafe_events"] = extra["failsafe_events"]
-    write_run_folder(case, run, summary, folder)
+    steps = extra["steps"]
+    write_run_folder(case, run, summary, folder, {name: steps[name] for name in _STEP_EXTRAS})
+    shutil.rmtree(folder / "bag", ignore_errors=True)
+    cam = case.camera
+    write_bag(folder / "bag", steps, extra["features"], obs.images(t0, t0 + duration_s),
+              {"width": cam.width_px, "height": cam.height_px, "fx": cam.fx_px, "fy": cam.fy_px, "cx": cam.cx_px, "cy": cam.cy_px})
     return summary
 
 
@@ -192,7 +251,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
     plant = plant_config_for(case, options.plant_config, options.realtime)
     companion = companion_config_for(case, options.companion_config, options.output_mode, options.realtime)
-    plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",)))
+    plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=options.gcs_urls))
     companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"))
     if options.zenoh_router:
         plant_zenoh = dc.replace(plant.zenoh, mode="client", listen=(), connect=(endpoint,))
@@ -208,8 +267,9 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     companion = dc.replace(companion, zenoh=dc.replace(companion_zenoh, namespace=namespace))
     plant_path, companion_path = write_configs(case, case_path, plant, companion, folder)
     py = sys.executable
-    plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path)]
-    companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path)]
+    plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path), "--log-level", options.log_level]
+    companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path), "--tlog", str(folder / "companion.tlog"),
+                      "--log-level", options.log_level]
     children: list[ChildProcess] = []
     started = time.perf_counter()
 
@@ -219,7 +279,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
 
     try:
         with open_session(**observer_conf) as session:
-            obs = observe(session, namespace)
+            obs = observe(session, namespace, plant.frames.encoding)
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
-from companion.logs import OnceLog, reason_key
+from companion.logs import OnceLog, log_event, reason_key
 from companion.mavlink_io import mavutil, open_link, px4_custom_mode
 from sitl_plant.config import Telemetry
 from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
@@ -375,6 +375,9 @@ class MavlinkServer:
             result = self._request_message(link, _whole(msg.param1))
         else:
             result = CommandResult(3, f"command {cmd} unsupported")
+        if log.isEnabledFor(logging.DEBUG):
+            log_event(log, "command", logging.DEBUG, command=cmd, source=f"{msg.get_srcSystem()}/{msg.get_srcComponent()}",
+                      link=link.role, result=result.result, reason=result.reason or "-")
         self._ack(link, msg, result)
 
     @staticmethod
