@@ -38,7 +38,12 @@ __all__ = [
 class MavlinkConfig:
     """Link to the flight controller (any pymavlink URL, see :mod:`companion.mavlink_url`), our ids,
     the FCU's ids, optional signing key. The default listens on UDP 14540, where PX4 SITL (and
-    sitl-plant) send their onboard link, as MAVSDK's and MAVROS's defaults do."""
+    sitl-plant) send their onboard link, as MAVSDK's and MAVROS's defaults do.
+
+    ``autopilot``: ``auto`` (from the FCU heartbeat's autopilot field), ``px4`` or ``ardupilot``
+    (:mod:`companion.flight_stack`); ``stream_interval_us``: SET_MESSAGE_INTERVAL asked for
+    HIGHRES_IMU and ATTITUDE_QUATERNION (on the first heartbeat, after an FCU restart and while the
+    IMU stream is silent): -1 the stack's default (ArduPilot 4000 us, PX4 nothing), 0 nothing."""
 
     url: str = "udpin:0.0.0.0:14540"
     system_id: int = 1
@@ -46,9 +51,15 @@ class MavlinkConfig:
     target_system: int = 1
     target_component: int = 1
     signing_key_file: str = ""
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
+    stream_interval_us: int = -1
 
     def __post_init__(self) -> None:
         check_url(self.url)
+        if self.autopilot not in ("auto", "px4", "ardupilot"):
+            raise ValueError("autopilot must be auto, px4 or ardupilot")
+        if self.stream_interval_us < -1:
+            raise ValueError("stream_interval_us must be -1 (the flight stack's default), 0 (ask nothing) or > 0")
 
 
 @dataclass(frozen=True)

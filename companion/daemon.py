@@ -52,6 +52,7 @@ __all__ = ["main", "Companion", "FeatureStore"]
 
 log = logging.getLogger("ibvs_companion")
 _HEARTBEAT_PERIOD_S = 1.0
+_IMU_SILENT_S = 1.0
 _REPORT_PERIOD_S = 5.0
 _RECEIVE_WAIT_S = 0.01
 
@@ -111,6 +112,9 @@ class Companion:
         self.attitude_q: np.ndarray | None = None
         self.announced_stamp_us = -1
         self._last_reopen_s = -1e9
+        self._last_imu_wall_s: float | None = None
+        self._streams_asked_s: float | None = None
+        self.flight_stack = ""
         self.setpoints_sent = 0
         self.frames_received = 0
         self.features_pub = None
@@ -154,11 +158,17 @@ class Companion:
     def handle(self, link: FcuLink, event, now_wall_s: float) -> None:
         """React to one event from the flight controller."""
         if isinstance(event, ImuSample):
+            self._last_imu_wall_s = now_wall_s
             self._control(link, event)
         elif isinstance(event, Attitude):
             self.attitude_q = event.quat_enu_flu
         elif isinstance(event, Heartbeat):
-            self.step.supervisor.on_fcu_heartbeat(now_wall_s)
+            if event.stack != self.flight_stack:
+                self.flight_stack = event.stack
+                log_event(log, "flight_stack", name=event.stack)
+            if self._streams_asked_s is None:
+                self._ask_streams(link, now_wall_s, "first heartbeat")
+            self.step.supervisor.on_fcu_heartbeat(now_wall_s, event.offboard)
         elif isinstance(event, FrameAnnounced):
             self.announced_stamp_us = event.time_us
         elif isinstance(event, CommandAck):
@@ -194,6 +204,12 @@ class Companion:
             link.send_setpoint(time_us, result.command)
             self.setpoints_sent += 1
 
+    def _ask_streams(self, link: FcuLink, now_wall_s: float, why: str) -> None:
+        """SET_MESSAGE_INTERVAL for the streams the control step runs on (where the stack needs it)."""
+        self._streams_asked_s = now_wall_s
+        link.send_request("streams")
+        log_event(log, "request", what="streams", why=why)
+
     def _report_transitions(self, link: FcuLink, transitions) -> None:
         for old, new, why in transitions:
             log_event(log, "state", **{"from": old, "to": new, "why": why})
@@ -206,6 +222,10 @@ class Companion:
         sup = self.step.supervisor
         sup.check_fcu(now_wall_s)
         self._report_transitions(link, sup.drain_transitions())
+        heard = sup.last_heartbeat_wall_s is not None and now_wall_s - sup.last_heartbeat_wall_s < self.config.failsafe.fcu_timeout_s
+        imu_silent = self._last_imu_wall_s is None or now_wall_s - self._last_imu_wall_s > _IMU_SILENT_S
+        if heard and imu_silent and self._streams_asked_s is not None and now_wall_s - self._streams_asked_s >= _IMU_SILENT_S:
+            self._ask_streams(link, now_wall_s, "FCU heard, IMU stream silent (a restarted FCU forgets its streams)")
         if sup.state.value == "WAIT_FCU" and sup.last_heartbeat_wall_s is not None:
             if now_wall_s - max(sup.last_heartbeat_wall_s, self._last_reopen_s) > self.config.failsafe.fcu_timeout_s:
                 self._last_reopen_s = now_wall_s

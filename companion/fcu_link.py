@@ -6,7 +6,8 @@ it is tested without MAVLink. :class:`MavlinkFcuLink` is the one
 implementation that speaks MAVLink 2, and the one place where MAVLink's FRD
 and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
 
-* in: HEARTBEAT -> :class:`Heartbeat`; ATTITUDE_QUATERNION (FRD -> NED) ->
+* in: HEARTBEAT -> :class:`Heartbeat` (the flight stack, and whether its mode is the offboard
+  mode and it is armed); ATTITUDE_QUATERNION (FRD -> NED) ->
   :class:`Attitude` (FLU -> ENU); HIGHRES_IMU (FRD) -> :class:`ImuSample`
   (FLU); CAMERA_TRIGGER -> :class:`FrameAnnounced`; COMMAND_ACK of our
   requests -> :class:`CommandAck`; garbage, bad signatures, non-unit or
@@ -15,9 +16,16 @@ and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
 * out: :class:`~companion.setpoints.RateCommand` -> SET_ATTITUDE_TARGET
   (type mask 128: body rates FRD + thrust, ``time_boot_ms`` = the IMU sample's
   time), :class:`~companion.setpoints.TorqueCommand` ->
-  SET_ACTUATOR_CONTROL_TARGET group 0; the requests ``offboard`` (PX4's
-  DO_SET_MODE custom main mode 6), ``arm``, ``land``; HEARTBEAT as an onboard
+  SET_ACTUATOR_CONTROL_TARGET group 0; the requests ``offboard`` (DO_SET_MODE
+  of the flight stack's offboard mode: PX4 OFFBOARD, ArduPilot GUIDED_NOGPS),
+  ``arm``, ``land``, ``heartbeat`` (REQUEST_MESSAGE HEARTBEAT: the mode is
+  confirmed from it) and ``streams`` (SET_MESSAGE_INTERVAL of HIGHRES_IMU and
+  ATTITUDE_QUATERNION, where the stack needs asking); HEARTBEAT as an onboard
   controller (type 18, autopilot 8); STATUSTEXT.
+
+The flight stack is the configured one, or with ``autopilot = "auto"`` the one
+the first heartbeat names (PX4 until then); a request is never sent in
+another stack's terms.
 """
 
 from __future__ import annotations
@@ -30,9 +38,10 @@ from typing import Protocol
 import numpy as np
 
 from companion.config import MavlinkConfig
+from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
 from companion.frames import frd_to_flu, quat_ned_frd_to_enu_flu
-from companion.mavlink_io import PX4_OFFBOARD_MAIN_MODE, Tlog, load_signing_key, mavutil, open_link
+from companion.mavlink_io import Tlog, load_signing_key, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 
 __all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
@@ -43,7 +52,12 @@ _REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: "offboard", mav.MAV_CMD_COMPONEN
 
 @dataclass(frozen=True)
 class Heartbeat:
-    """The flight controller is alive."""
+    """The flight controller is alive; ``stack`` its flight stack's name, ``offboard`` whether it is
+    in that stack's offboard mode, ``armed`` its armed flag (None: not known)."""
+
+    stack: str = "px4"
+    offboard: bool | None = None
+    armed: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -103,6 +117,8 @@ class MavlinkFcuLink:
     def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None):
         self.config = config
         self.tlog = tlog
+        self.stack: FlightStack = STACKS.get(config.autopilot, PX4)
+        self.stack_known = config.autopilot != "auto"
         self._key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
         self.link = self._open()
 
@@ -130,10 +146,17 @@ class MavlinkFcuLink:
 
     def send_request(self, request: str) -> None:
         c = self.config
+        if request == "streams":
+            interval = self.stack.stream_interval_us if c.stream_interval_us < 0 else c.stream_interval_us
+            for message in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) if interval > 0 else ():
+                self.link.mav.command_long_send(c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                message, interval, 0, 0, 0, 0, 0)
+            return
         params = {
-            "offboard": (mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD_MAIN_MODE),
+            "offboard": (mav.MAV_CMD_DO_SET_MODE, *self.stack.set_mode),
             "arm": (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0),
             "land": (mav.MAV_CMD_NAV_LAND, 0, 0),
+            "heartbeat": (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HEARTBEAT, 0),
         }
         command, p1, p2 = params[request]
         self.link.mav.command_long_send(c.target_system, c.target_component, command, 0, p1, p2, 0, 0, 0, 0, 0)
@@ -178,7 +201,12 @@ class MavlinkFcuLink:
         if msg.get_srcSystem() != c.target_system or msg.get_srcComponent() != c.target_component:
             return None
         if kind == "HEARTBEAT":
-            return Heartbeat()
+            if not self.stack_known:
+                detected = stack_of_autopilot(msg.autopilot)
+                if detected is not None:
+                    self.stack, self.stack_known = detected, True
+            return Heartbeat(self.stack.name, self.stack.is_offboard(msg.custom_mode),
+                             bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED))
         if kind == "HIGHRES_IMU":
             return ImuSample(int(msg.time_usec), frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro])),
                              frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc])))

@@ -23,11 +23,9 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "PX4_OFFBOARD_MAIN_MODE", "px4_custom_mode"]
+__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog"]
 
 MAVLINK_DIALECT = "common"
-PX4_OFFBOARD_MAIN_MODE = 6
-"""PX4's custom main mode of OFFBOARD (DO_SET_MODE param2, HEARTBEAT custom_mode bits 16-23)."""
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:

@@ -6,8 +6,14 @@ SITL), so start-up and feature-age rules are deterministic in lockstep;
 process is alive.
 
     WAIT_FCU -> WAIT_FEATURES -> STREAMING -(stream_before_offboard_s)-> OFFBOARD_PENDING
-      -> ARM_PENDING -> ACTIVE -(features older than stale_land_s)-> LANDING
+      -(a heartbeat in the offboard mode)-> ARM_PENDING -> ACTIVE
+      -(features older than stale_land_s)-> LANDING
     any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
+
+The offboard mode counts as granted only when a heartbeat shows it: an accepted
+ACK alone is not enough (PX4 acknowledges OFFBOARD it then does not enter); after
+an accepted ACK the supervisor asks for a heartbeat (``heartbeat`` request), and
+a heartbeat in another mode after that sends the mode request again.
 
 Output while streaming: ``control`` with fresh features; ``hold`` (level at
 hover thrust: eq. 56 with ``s = s*``) when the last frame was rejected or the
@@ -60,7 +66,8 @@ _STREAMING_STATES = {State.STREAMING, State.OFFBOARD_PENDING, State.ARM_PENDING,
 
 @dataclass(frozen=True)
 class Decision:
-    """What to send this step: ``output`` in {none, control, hold}; ``requests`` in {offboard, arm, land}."""
+    """What to send this step: ``output`` in {none, control, hold}; ``requests`` in
+    {offboard, heartbeat, arm, land}."""
 
     output: str
     requests: tuple[str, ...] = ()
@@ -87,10 +94,19 @@ class Supervisor:
         return out
 
     # ---- inputs ---------------------------------------------------------------------
-    def on_fcu_heartbeat(self, wall_s: float) -> None:
+    def on_fcu_heartbeat(self, wall_s: float, offboard: bool | None = None) -> None:
+        """A heartbeat at ``wall_s``; ``offboard``: whether it shows the offboard mode (None: unknown)."""
         self._last_heartbeat_wall = wall_s
         if self.state == State.WAIT_FCU:
             self._go(State.WAIT_FEATURES, "FCU heartbeat")
+        if self.state == State.OFFBOARD_PENDING and offboard:
+            if self.startup.arm:
+                self._go(State.ARM_PENDING, "offboard mode confirmed by the heartbeat")
+                self._pending, self._last_request = ("arm",), -1e9
+            else:
+                self._go(State.ACTIVE, "offboard mode confirmed by the heartbeat (arming left to the pilot)")
+        elif self.state == State.OFFBOARD_PENDING and offboard is False and self._pending == ("heartbeat",):
+            self._pending = ("offboard",)  # acknowledged, yet not in the mode: ask again
 
     @property
     def last_heartbeat_wall_s(self) -> float | None:
@@ -111,11 +127,7 @@ class Supervisor:
 
     def on_ack(self, request: str, accepted: bool, fc_time_s: float) -> None:
         if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:
-            if self.startup.arm:
-                self._go(State.ARM_PENDING, "OFFBOARD granted")
-                self._pending, self._last_request = ("arm",), -1e9
-            else:
-                self._go(State.ACTIVE, "OFFBOARD granted (arming left to the pilot)")
+            self._pending, self._last_request = ("heartbeat",), -1e9  # the heartbeat confirms the mode
         elif request == "arm" and self.state == State.ARM_PENDING and accepted:
             self._go(State.ACTIVE, "armed")
         elif request == "land" and accepted:

@@ -96,6 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
+    run.add_argument("--flight-stack", choices=["px4", "ardupilot"], default="px4",
+                     help="the flight stack the plant plays (ardupilot: ArduCopter's modes, GUIDED_NOGPS, streams on request)")
     run.add_argument("--gcs", action="append", metavar="URL", default=[],
                      help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
                           "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
@@ -178,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
-                                  log_level="DEBUG" if args.verbose else "INFO")
+                                  log_level="DEBUG" if args.verbose else "INFO", flight_stack=args.flight_stack)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

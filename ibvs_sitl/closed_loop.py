@@ -56,6 +56,8 @@ def _request(plant: Plant, what: str) -> bool:
         return fc.request_mode(Mode.OFFBOARD, plant.time_s, quat).accepted
     if what == "arm":
         return fc.request_arm(True, force=False, landed=plant.landed()).accepted
+    if what == "heartbeat":  # the heartbeat itself is read every step
+        return True
     return fc.request_land(quat).accepted
 
 
@@ -84,7 +86,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             else:
                 rejected = True
                 dropped += t0_us is not None
-        control.supervisor.on_fcu_heartbeat(now_s)  # an in-process FC never goes silent
+        control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD)  # an in-process FC never goes silent
         imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
         result = control.step(imu, plant.state.quat, latest, rejected, version)
         for what in result.requests:

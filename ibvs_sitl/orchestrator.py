@@ -62,7 +62,8 @@ _START_TIMEOUT_S = 90.0
 @dataclass(frozen=True)
 class SitlOptions:
     """How to run: output mode, duration override (s), real-time clock, Zenoh router, ground-station
-    links of the plant (pymavlink URLs), the processes' log level, configs."""
+    links of the plant (pymavlink URLs), the processes' log level, the flight stack the plant plays
+    (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), configs."""
 
     output_mode: str = "rates"
     duration_s: float | None = None
@@ -70,6 +71,7 @@ class SitlOptions:
     zenoh_router: bool = False
     gcs_urls: tuple[str, ...] = ()
     log_level: str = "INFO"
+    flight_stack: str = "px4"
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
@@ -251,7 +253,8 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
     plant = plant_config_for(case, options.plant_config, options.realtime)
     companion = companion_config_for(case, options.companion_config, options.output_mode, options.realtime)
-    plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=options.gcs_urls))
+    plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=options.gcs_urls,
+                                                 autopilot=options.flight_stack))
     companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"))
     if options.zenoh_router:
         plant_zenoh = dc.replace(plant.zenoh, mode="client", listen=(), connect=(endpoint,))

@@ -28,7 +28,7 @@ from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
-__all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world"]
+__all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world", "with_autopilot_rules"]
 
 
 @dataclass(frozen=True)
@@ -110,6 +110,8 @@ class ZenohSettings:
 class MavlinkSettings:
     """pymavlink connection strings and an optional signing key file.
 
+    ``autopilot``: the flight stack the plant plays (:mod:`sitl_plant.mavlink_server`): ``px4``
+    or ``ardupilot`` (ArduCopter's heartbeat, modes, GUIDED_NOGPS rules and stream requests).
     ``urls``: onboard links (the companion), telemetry at ``[telemetry]`` rates; ``gcs_urls``:
     ground-station links at ``[gcs_telemetry]`` rates. The defaults are PX4 SITL's: the onboard
     link sends to UDP 14540 (MAVSDK's and MAVROS's ``udpin://:14540``, and ibvs-companion's
@@ -120,8 +122,11 @@ class MavlinkSettings:
     urls: tuple[str, ...] = ("udpout:127.0.0.1:14540",)
     gcs_urls: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
     signing_key_file: str = ""
+    autopilot: Literal["px4", "ardupilot"] = "px4"
 
     def __post_init__(self) -> None:
+        if self.autopilot not in ("px4", "ardupilot"):
+            raise ValueError("autopilot must be px4 or ardupilot")
         if not self.urls and not self.gcs_urls:
             raise ValueError("at least one MAVLink URL is needed")
         for url in (*self.urls, *self.gcs_urls):
@@ -191,6 +196,16 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
         return with_world(config, World.from_case(case), World.scenario_of_case(case))
     return with_world(config, World(config.vehicle, config.rotors, config.camera, config.sensing, config.landmarks, config.start),
                       config.scenario)
+
+
+def with_autopilot_rules(config: PlantConfig) -> PlantConfig:
+    """``config`` with its flight controller following the played stack's offboard rules: for
+    ``ardupilot``, GUIDED_NOGPS needs no stream and a 3 s target loss (GUID_TIMEOUT) holds level."""
+    if config.mavlink.autopilot != "ardupilot":
+        return config
+    fc = dataclasses.replace(config.flight_controller, offboard_needs_stream=False, offboard_loss_action="level",
+                             offboard_loss_timeout_s=3.0)
+    return dataclasses.replace(config, flight_controller=fc)
 
 
 def with_world(config: PlantConfig, world: World, scenario: Scenario) -> PlantConfig:

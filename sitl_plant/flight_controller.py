@@ -25,7 +25,11 @@ Offboard rules (PX4's): OFFBOARD is refused unless setpoints have streamed
 at more than ``offboard_min_rate_hz`` for at least ``offboard_min_stream_s``;
 setpoints move nothing while disarmed; in OFFBOARD, no setpoint for
 ``offboard_loss_timeout_s`` is a failsafe: AUTO_LAND (level, descend at
-``land_speed_m_s``), disarmed on touchdown.
+``land_speed_m_s``), disarmed on touchdown. ArduCopter's GUIDED_NOGPS rules
+(``offboard_needs_stream = False``, ``offboard_loss_action = "level"``): the
+mode is granted with no stream, and after ``offboard_loss_timeout_s``
+(GUID_TIMEOUT, 3 s) without a target the vehicle holds level at zero climb
+rate, still in the mode, until targets resume.
 """
 
 from __future__ import annotations
@@ -74,6 +78,8 @@ class FcParams:
     offboard_loss_timeout_s: float = 1.0
     offboard_min_rate_hz: float = 2.0
     offboard_min_stream_s: float = 1.0
+    offboard_needs_stream: bool = True
+    offboard_loss_action: str = "land"
     mass_kg: float = 0.9
     gravity_m_s2: float = 9.81
 
@@ -136,6 +142,7 @@ class FlightController:
     failsafe_count: int = 0
     _vz_integral: float = 0.0
     _hold_yaw: float = 0.0
+    _holding_level: bool = False
 
     # ---- inputs -----------------------------------------------------------------
     def on_setpoint(self, setpoint: Setpoint, now_s: float) -> None:
@@ -155,7 +162,7 @@ class FlightController:
         return fresh and now_s - self.stream_start_s >= p.offboard_min_stream_s
 
     def request_mode(self, mode: Mode, now_s: float, quat: np.ndarray) -> CommandResult:
-        if mode == Mode.OFFBOARD and not self.stream_ok(now_s):
+        if mode == Mode.OFFBOARD and self.params.offboard_needs_stream and not self.stream_ok(now_s):
             p = self.params
             return self._deny(f"offboard refused: no setpoint stream (need >{p.offboard_min_rate_hz:g} Hz for >={p.offboard_min_stream_s:g} s)")
         self._set_mode(mode, quat)
@@ -193,11 +200,19 @@ class FlightController:
         if not self.armed:
             return 0.0, np.zeros(3)
         p = self.params
-        if self.mode == Mode.OFFBOARD and now_s - self.last_setpoint_s > p.offboard_loss_timeout_s:
+        lost = self.mode == Mode.OFFBOARD and now_s - self.last_setpoint_s > p.offboard_loss_timeout_s
+        if lost and p.offboard_loss_action == "land":
             self.failsafe_count += 1
             self.events.append(f"failsafe: offboard setpoints lost for {p.offboard_loss_timeout_s:g} s, landing")
             self._set_mode(Mode.AUTO_LAND, quat)
-        if self.mode == Mode.OFFBOARD and self.setpoint is not None:
+        elif lost and not self._holding_level:
+            self.failsafe_count += 1
+            self._holding_level, self._hold_yaw = True, yaw_of(quat)
+            self.events.append(f"failsafe: no target for {p.offboard_loss_timeout_s:g} s, holding level")
+        elif not lost and self._holding_level:
+            self._holding_level = False
+            self.events.append("targets resumed")
+        if self.mode == Mode.OFFBOARD and self.setpoint is not None and not self._holding_level:
             return self._offboard(quat, gyro_flu)
         target_vz = -p.land_speed_m_s if self.mode == Mode.AUTO_LAND else 0.0
         return self._level_with_vertical_speed(quat, gyro_flu, velocity_enu, target_vz, dt_s)
@@ -244,6 +259,7 @@ class FlightController:
             self.mode = mode
         self._hold_yaw = yaw_of(quat)
         self._vz_integral = 0.0
+        self._holding_level = False
 
     def _deny(self, reason: str) -> CommandResult:
         self.events.append(reason)

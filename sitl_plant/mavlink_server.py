@@ -6,6 +6,15 @@ MAV_TYPE_QUADROTOR and MAV_AUTOPILOT_PX4 with PX4's custom modes (main mode
 << 16 | sub mode << 24; see :data:`sitl_plant.flight_controller.PX4_MAIN_MODE`)
 so that ground stations and companions treat it as PX4.
 
+Personality (``[mavlink] autopilot``): ``px4`` as above; ``ardupilot`` plays
+ArduCopter: HEARTBEAT autopilot MAV_AUTOPILOT_ARDUPILOTMEGA with ArduCopter's
+mode numbers (STABILIZE 0, GUIDED_NOGPS 20, LAND 9; others refused, RTL 6
+among them), DO_SET_MODE(1, mode number), GUIDED_NOGPS's rules (see
+:mod:`sitl_plant.flight_controller`; SET_ATTITUDE_TARGET's thrust is a thrust,
+as with ``GUID_OPTIONS = 8``), and no stream but HEARTBEAT until a client asks
+(SET_MESSAGE_INTERVAL down to 2500 us exclusive, ArduCopter's limit at its
+400 Hz loop, or REQUEST_DATA_STREAM).
+
 Links: *onboard* links (the companion) stream at ``[telemetry]`` rates, *gcs*
 links at ``[gcs_telemetry]`` rates; a client's SET_MESSAGE_INTERVAL changes
 one message on its own link (GET_MESSAGE_INTERVAL reads it back). Streams (sim
@@ -59,6 +68,17 @@ log = logging.getLogger("sitl_plant.mavlink")
 mav = mavutil.mavlink
 
 _MODE_OF = {v: k for k, v in PX4_MAIN_MODE.items()}
+ARDUCOPTER_MODE = {Mode.STABILIZED: 0, Mode.OFFBOARD: 20, Mode.AUTO_LAND: 9}
+"""ArduCopter's custom mode number of each emulated mode (STABILIZE, GUIDED_NOGPS, LAND)."""
+_ARDUCOPTER_MODE_OF = {v: k for k, v in ARDUCOPTER_MODE.items()}
+_ARDUPILOT_MIN_INTERVAL_US = 2500
+_DATA_STREAMS = {  # REQUEST_DATA_STREAM stream id -> the messages ArduPilot sends in it
+    mav.MAV_DATA_STREAM_RAW_SENSORS: ("HIGHRES_IMU",),
+    mav.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "GPS_RAW_INT"),
+    mav.MAV_DATA_STREAM_POSITION: ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"),
+    mav.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
+    mav.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "HOME_POSITION"),
+}
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
             | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS)
 _SELF = (1, mav.MAV_COMP_ID_AUTOPILOT1)
@@ -118,8 +138,11 @@ class Link:
     seen: set = field(default_factory=set)
 
     @classmethod
-    def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing_key: bytes | None) -> "Link":
-        every = {name: _steps(getattr(rates, f"{group}_rate_hz"), step_s) for name, group in STREAMS}
+    def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing_key: bytes | None,
+             streams_unasked: bool = True) -> "Link":
+        """``streams_unasked`` False: only HEARTBEAT until a client asks (ArduPilot's way)."""
+        every = {name: _steps(getattr(rates, f"{group}_rate_hz"), step_s) if streams_unasked or name == "HEARTBEAT" else 0
+                 for name, group in STREAMS}
         return cls(open_link(url, *_SELF, signing_key), role, every)
 
     def defaults(self, rates: Telemetry, step_s: float, name: str) -> int:
@@ -139,9 +162,12 @@ class MavlinkServer:
             raise ValueError("at least one --mavlink URL is needed")
         self.plant = plant
         c = plant.config
+        self.ardupilot = c.mavlink.autopilot == "ardupilot"
         self._rates = {"onboard": c.telemetry, "gcs": c.gcs_telemetry}
-        self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing_key) for u in urls]
-        self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing_key) for u in gcs_urls]
+        unasked = not self.ardupilot
+        self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing_key, unasked) for u in urls]
+        self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing_key, unasked) for u in gcs_urls]
+        self.imu_sent = False  # whether the last send_step sent HIGHRES_IMU on an onboard link
         self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
@@ -191,11 +217,12 @@ class MavlinkServer:
         p = self.plant
         fc = p.fc
         if name == "HEARTBEAT":
-            main, sub = PX4_MAIN_MODE[fc.mode]
             base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if fc.armed else 0)
             state = (mav.MAV_STATE_CRITICAL if fc.mode == Mode.AUTO_LAND and fc.failsafe_count
                      else mav.MAV_STATE_ACTIVE if fc.armed else mav.MAV_STATE_STANDBY)
-            return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, px4_custom_mode(main, sub), state)
+            if self.ardupilot:
+                return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ARDUCOPTER_MODE[fc.mode], state)
+            return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, base, px4_custom_mode(*PX4_MAIN_MODE[fc.mode]), state)
         if name == "SYSTEM_TIME":
             return "system_time_send", (int(time.time() * 1e6), p.time_ms)
         if name == "TIMESYNC":
@@ -240,6 +267,7 @@ class MavlinkServer:
         """Telemetry due at the plant's current step, on each link at its own rates."""
         k = self.plant.k
         built: dict[str, tuple] = {}
+        self.imu_sent = False
         for name, _ in STREAMS:
             for link in self.links:
                 every = link.every[name]
@@ -248,6 +276,7 @@ class MavlinkServer:
                         built[name] = self._message(name)
                     method, args = built[name]
                     getattr(link.conn.mav, method)(*args)
+                    self.imu_sent |= name == "HIGHRES_IMU" and link.role == "onboard"
         self.send_statustexts()
 
     # ---- in -------------------------------------------------------------------------
@@ -395,6 +424,8 @@ class MavlinkServer:
             link.every[name] = 0
         elif interval_us == 0:
             link.every[name] = link.defaults(self._rates[link.role], self.plant.step_s, name)
+        elif self.ardupilot and 0 < interval_us <= _ARDUPILOT_MIN_INTERVAL_US:
+            return CommandResult(mav.MAV_RESULT_DENIED, f"interval below {_ARDUPILOT_MIN_INTERVAL_US} us (400 Hz loop)")
         elif interval_us > 0:
             link.every[name] = max(1, round(interval_us * 1e-6 / self.plant.step_s))
         else:
@@ -422,8 +453,15 @@ class MavlinkServer:
         return CommandResult(mav.MAV_RESULT_ACCEPTED)
 
     def _set_mode(self, base_mode: int, main: int, sub: int) -> CommandResult:
+        """DO_SET_MODE: PX4's (main, sub) custom mode, or ArduCopter's mode number in ``main``."""
         if not base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return CommandResult(2, "only custom modes are supported")
+        if self.ardupilot:
+            mode = _ARDUCOPTER_MODE_OF.get(main)
+            if mode is None:
+                self.plant.fc.events.append(f"mode refused: ArduCopter mode {main} not emulated")
+                return CommandResult(2, "mode not emulated")
+            return self.plant.fc.request_mode(mode, self.plant.time_s, self.plant.state.quat)
         mode = _MODE_OF.get((main, sub)) or _MODE_OF.get((main, 0))
         if mode is None:
             self.plant.fc.events.append(f"mode refused: PX4 mode {main}/{sub} not emulated")
@@ -433,7 +471,20 @@ class MavlinkServer:
     def _on_set_mode(self, link, msg) -> None:
         if msg.target_system in (0, 1):
             custom = msg.custom_mode
-            self._set_mode(msg.base_mode, (custom >> 16) & 0xFF, (custom >> 24) & 0xFF)
+            if self.ardupilot:
+                self._set_mode(msg.base_mode, custom, 0)
+            else:
+                self._set_mode(msg.base_mode, (custom >> 16) & 0xFF, (custom >> 24) & 0xFF)
+
+    def _on_request_data_stream(self, link, msg) -> None:
+        """ArduPilot's older stream request (what MAVProxy sends): a group of messages at a rate."""
+        if not self.ardupilot or not self._for_us(msg):
+            return
+        groups = _DATA_STREAMS.values() if msg.req_stream_id == mav.MAV_DATA_STREAM_ALL else [_DATA_STREAMS.get(msg.req_stream_id, ())]
+        every = _steps(msg.req_message_rate, self.plant.step_s) if msg.start_stop and msg.req_message_rate > 0 else 0
+        for names in groups:
+            for name in names:
+                link.every[name] = every
 
     def _send_autopilot_version(self, link) -> None:
         caps = (mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET

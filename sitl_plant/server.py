@@ -10,7 +10,9 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      up; more than 0.5 s behind, it re-anchors and says so);
    * ``lockstep``: until a setpoint stamped for step k arrives
      (SET_ATTITUDE_TARGET.time_boot_ms = t_k in ms, or
-     SET_ACTUATOR_CONTROL_TARGET.time_usec = t_k in us). Before the first
+     SET_ACTUATOR_CONTROL_TARGET.time_usec = t_k in us), on the steps that sent
+     HIGHRES_IMU on an onboard link (the companion answers each IMU sample; at a
+     lower IMU rate the steps between advance at once, the setpoint held). Before the first
      setpoint ever, step 0 is repeated every 0.2 s (telemetry and frame), so a
      companion can start; after that, a wait longer than
      ``lockstep_timeout_s`` (wall) falls back to real-time pacing until
@@ -47,7 +49,7 @@ from companion.image_wire import CameraInfo, encode_frame
 from companion.mavlink_io import load_signing_key
 from companion.tomlconfig import ConfigError
 from companion.zenoh_session import open_session
-from sitl_plant.config import PlantConfig, load_plant_config
+from sitl_plant.config import PlantConfig, load_plant_config, with_autopilot_rules
 from sitl_plant.mavlink_server import MavlinkServer
 from sitl_plant.plant import Plant
 from sitl_plant.step_record import encode_rows, step_row
@@ -173,6 +175,9 @@ class LockstepPacer:
                 _wait(self.server, 0.01, self.idle)
             self.started = True
             return
+        if not self.server.imu_sent:  # nothing to answer at this step: the last setpoint holds
+            self.server.poll()
+            return
         deadline = begin + (self.step_s if self.free_running else self.timeout_s)
         while not self.stop.requested and not self._answered(k):
             remaining = deadline - time.perf_counter()
@@ -190,6 +195,7 @@ class LockstepPacer:
 def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, status_file: str | None = None) -> int:
     """Run the plant until ``stop.requested`` or ``duration_s`` of sim time; ``status_file`` is
     rewritten about once a second while the loop steps (a container's HEALTHCHECK reads it)."""
+    config = with_autopilot_rules(config)
     plant = Plant(config)
     status = StatusFile(status_file, "sitl-plant")
 
@@ -212,8 +218,8 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
             pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report)
         else:
             pacer = RealtimePacer(server, plant.step_s, stop, report)
-        log.info("sitl-plant up: clock=%s mavlink=%s gcs=%s zenoh=%s listen=%s connect=%s case=%s",
-                 config.clock.mode, ",".join(config.mavlink.urls), ",".join(config.mavlink.gcs_urls) or "none", config.zenoh.namespace,
+        log.info("sitl-plant up: autopilot=%s clock=%s mavlink=%s gcs=%s zenoh=%s listen=%s connect=%s case=%s",
+                 config.mavlink.autopilot, config.clock.mode, ",".join(config.mavlink.urls), ",".join(config.mavlink.gcs_urls) or "none", config.zenoh.namespace,
                  ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
         while not stop.requested and (duration_s is None or plant.time_s < duration_s):
             frame = plant.render() if plant.frame_due() else None
@@ -253,6 +259,7 @@ def _parser() -> argparse.ArgumentParser:
     gcs.add_argument("--gcs", action="append", metavar="URL",
                      help="ground-station link at ground-station rates, repeatable; default udpout:127.0.0.1:14550 (QGroundControl)")
     gcs.add_argument("--no-gcs", action="store_true", help="no ground-station link")
+    parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="the flight stack to play (default px4)")
     parser.add_argument("--clock", choices=["lockstep", "realtime"])
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
@@ -272,6 +279,8 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, urls=tuple(args.mavlink)))
     if args.gcs or args.no_gcs:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, gcs_urls=tuple(args.gcs or ())))
+    if args.autopilot:
+        config = dc.replace(config, mavlink=dc.replace(config.mavlink, autopilot=args.autopilot))
     if args.signing_key:
         config = dc.replace(config, mavlink=dc.replace(config.mavlink, signing_key_file=args.signing_key))
     if args.clock:

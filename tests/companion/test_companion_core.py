@@ -30,9 +30,26 @@ def test_start_up_sequence_waits_streams_then_asks_offboard_and_arm():
     assert sup.tick(1.2, 0.01, False).requests == ()  # no retry before retry_s
     assert sup.tick(1.7, 0.01, False).requests == ("offboard",)  # retried
     sup.on_ack("offboard", True, 1.7)
-    assert sup.tick(1.71, 0.0, False).requests == ("arm",)
-    sup.on_ack("arm", True, 1.72)
+    assert sup.state == State.OFFBOARD_PENDING  # an ACK is not the mode: the heartbeat must show it
+    assert sup.tick(1.71, 0.0, False).requests == ("heartbeat",)
+    sup.on_fcu_heartbeat(1.72, offboard=True)
+    assert sup.tick(1.72, 0.0, False).requests == ("arm",)
+    sup.on_ack("arm", True, 1.73)
     assert sup.state == State.ACTIVE
+
+
+def test_an_acknowledged_mode_the_heartbeat_does_not_show_is_asked_again():
+    # PX4 answers DO_SET_MODE OFFBOARD with ACCEPTED even when it then stays in its mode
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0)
+    sup.tick(0.0, 0.0, False)
+    assert sup.tick(1.1, 0.0, False).requests == ("offboard",)
+    sup.on_ack("offboard", True, 1.1)
+    assert sup.tick(1.2, 0.0, False).requests == ("heartbeat",)
+    sup.on_fcu_heartbeat(1.3, offboard=False)
+    assert sup.state == State.OFFBOARD_PENDING and sup.tick(1.7, 0.0, False).requests == ("offboard",)
+    sup.on_fcu_heartbeat(1.8)  # a heartbeat that cannot tell the mode changes nothing
+    assert sup.state == State.OFFBOARD_PENDING
 
 
 def test_stale_or_rejected_features_hold_then_land():

@@ -60,6 +60,7 @@ def test_start_up_streams_then_asks_offboard_once_then_arms_after_the_ack(config
     assert requests[0] == (1200, ("offboard",))  # after stream_before_offboard_s = 1.2 s of stream
     assert all(r == ("offboard",) for _, r in requests)  # retried every retry_s until answered
     step.supervisor.on_ack("offboard", True, 1.5)
+    step.supervisor.on_fcu_heartbeat(1.5, offboard=True)
     assert step.step(_imu(1_500_000), LEVEL, None, False, 999).requests == ("arm",)
 
 
@@ -120,6 +121,7 @@ def test_degenerate_points_are_rejected_and_hold(config):
 def test_a_clock_jump_back_restarts_the_start_up(config, goal_points):
     step, _ = _streaming(config, goal_points)
     step.supervisor.on_ack("offboard", True, 1.5)
+    step.supervisor.on_fcu_heartbeat(1.5, offboard=True)
     step.supervisor.on_ack("arm", True, 1.5)
     assert step.supervisor.state.value == "ACTIVE"
     step.step(_imu(0), LEVEL, None, False, 999)  # the FC rebooted: its clock starts again
@@ -165,10 +167,12 @@ def test_the_daemon_logic_flies_the_start_up_and_stamps_setpoints_with_the_imu_t
         companion.handle(link, _imu(t), 0.0)
     assert link.setpoints[0][0] == 0 and link.setpoints[-1][0] == 1_299_000  # one per IMU sample, its stamp
     assert len(link.setpoints) == 1300
-    assert link.requests == ["offboard"]
+    assert link.requests == ["streams", "offboard"]  # streams asked on the first heartbeat
     companion.handle(link, CommandAck("offboard", True, 0), 0.0)
     companion.handle(link, _imu(1_300_000), 0.0)
-    assert link.requests == ["offboard", "arm"]
+    companion.handle(link, Heartbeat("px4", offboard=True, armed=False), 0.0)
+    companion.handle(link, _imu(1_301_000), 0.0)
+    assert link.requests == ["streams", "offboard", "heartbeat", "arm"]
     assert any("STREAMING" in s for s in link.statuses) and companion.once.counts["bad_fcu_input_bad_CRC"] == 1
 
 
@@ -182,7 +186,7 @@ def test_the_daemon_lands_on_stop_only_when_flying(config, goal_points):
     flying.store.put(PointMeasurement(goal_points, 0))
     flying.handle(link, _imu(0), 0.0)
     flying.shutdown(link)
-    assert link.requests == ["land"]
+    assert link.requests == ["streams", "land"]
 
 
 def test_rejected_frames_are_counted_and_logged_once(config, caplog):

@@ -308,3 +308,25 @@ def test_messages_are_routed_between_links_by_their_target():
         finally:
             companion.close()
             ground.close()
+
+
+@pytest.mark.parametrize("plant", [("--autopilot", "ardupilot")], indirect=True)
+def test_the_arducopter_personality_numbers_modes_as_arducopter_and_streams_only_when_asked(plant):
+    link, _ = plant
+    hb = wait_for(link, "HEARTBEAT", 3.0)
+    assert hb.autopilot == mav.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == 0  # STABILIZE
+    time.sleep(0.3)
+    while link.recv_msg() is not None:
+        pass
+    with pytest.raises(AssertionError):
+        wait_for(link, "HIGHRES_IMU", 1.0)  # nothing but HEARTBEAT until asked
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_DENIED  # RTL: not emulated
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 2500).result == mav.MAV_RESULT_DENIED
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 4000).result == mav.MAV_RESULT_ACCEPTED
+    imu = [wait_for(link, "HIGHRES_IMU", 2.0).time_usec for _ in range(20)]
+    assert {b - a for a, b in zip(imu, imu[1:])} == {4000}
+    link.mav.request_data_stream_send(1, 1, mav.MAV_DATA_STREAM_EXTRA1, 10, 1)  # MAVProxy's way
+    assert wait_for(link, "ATTITUDE", 2.0)
+    # GUIDED_NOGPS is granted without a setpoint stream, as ArduCopter grants it
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 20).result == mav.MAV_RESULT_ACCEPTED
+    assert wait_for(link, "HEARTBEAT", 3.0, lambda m: m.custom_mode == 20)

@@ -1,0 +1,90 @@
+"""The companion's ArduPilot path against the plant playing ArduCopter (``--autopilot ardupilot``):
+the stack found from the heartbeat, GUIDED_NOGPS asked as ArduPilot numbers it (never PX4's 6,
+which is ArduCopter's RTL), the streams asked for (ArduCopter sends only HEARTBEAT unasked) and
+asked again after a flight-controller restart, and Case 1 flown to convergence."""
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from companion.mavlink_io import mavutil
+from tests.processes import free_port, free_tcp_port, plant_args, running
+from tests.sitl_plant.test_plant_clients import _mavlogdump
+
+pytestmark = pytest.mark.process
+
+mav = mavutil.mavlink
+HOVER_CASE = str(Path(__file__).parents[1] / "cases" / "hover1m.toml")
+
+
+@pytest.fixture(scope="module")
+def ardupilot_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ardupilot")
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot", "--json",
+                           "--duration", "20", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    return summary, Path(summary["run_folder"])
+
+
+def test_case1_converges_with_the_plant_playing_arducopter(ardupilot_run):
+    summary, _ = ardupilot_run
+    assert summary["converged"] and summary["convergence_time_s"] <= 16.0, summary
+    assert summary["final_position_error_m"] <= 0.03 and summary["failsafe_events"] == []
+
+
+def test_auto_finds_ardupilot_from_the_heartbeat_and_asks_streams_and_guided_nogps(ardupilot_run):
+    _, folder = ardupilot_run
+    log = (folder / "companion.log").read_text()
+    assert "event=flight_stack name=ardupilot" in log
+    commands = [m["data"] for m in _mavlogdump(folder / "companion.tlog", "COMMAND_LONG")]
+    modes = [c["param2"] for c in commands if c["command"] == mav.MAV_CMD_DO_SET_MODE]
+    assert modes and set(modes) == {20.0}  # GUIDED_NOGPS, never 6 (RTL on ArduCopter)
+    intervals = {(c["param1"], c["param2"]) for c in commands if c["command"] == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert intervals == {(mav.MAVLINK_MSG_ID_HIGHRES_IMU, 4000.0), (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 4000.0)}
+    imu = _mavlogdump(folder / "companion.tlog", "HIGHRES_IMU")
+    stamps = [m["data"]["time_usec"] for m in imu[-100:]]
+    assert {b - a for a, b in zip(stamps, stamps[1:])} == {4000}  # 250 Hz, as asked
+
+
+def test_the_px4_plant_is_found_as_px4_and_asked_no_streams(tmp_path):
+    port = free_port()
+    companion = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{port}",
+                 "--zenoh-connect", f"tcp/127.0.0.1:{free_tcp_port()}", "--tlog", str(tmp_path / "c.tlog")]
+    with running(plant_args(port, free_tcp_port())):
+        with running(companion) as proc:
+            deadline = time.monotonic() + 20
+            while "event=flight_stack" not in proc.output() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            time.sleep(0.5)
+    assert "event=flight_stack name=px4" in proc.output()
+    commands = [m["data"]["command"] for m in _mavlogdump(tmp_path / "c.tlog", "COMMAND_LONG")]
+    assert mav.MAV_CMD_SET_MESSAGE_INTERVAL not in commands  # PX4 streams what the companion needs unasked
+
+
+def test_streams_are_asked_again_after_the_flight_controller_restarts(tmp_path):
+    port, zenoh = free_port(), free_tcp_port()
+    plant = plant_args(port, zenoh, "--autopilot", "ardupilot")
+    companion = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{port}",
+                 "--zenoh-connect", f"tcp/127.0.0.1:{zenoh}", "--tlog", str(tmp_path / "c.tlog")]
+
+    def imu_count() -> int:
+        return len(_mavlogdump(tmp_path / "c.tlog", "HIGHRES_IMU"))
+
+    with running(companion) as proc:
+        with running(plant):
+            time.sleep(4.0)
+        first = imu_count()
+        assert first > 500, proc.output()  # streaming after the first request
+        time.sleep(1.0)
+        with running(plant):  # a fresh ArduCopter: HEARTBEAT only, until asked again
+            deadline = time.monotonic() + 20
+            while imu_count() < first + 500 and time.monotonic() < deadline:
+                time.sleep(0.5)
+    log = proc.output()
+    assert imu_count() >= first + 500, log
+    assert log.count("event=request what=streams") >= 2 and "IMU stream silent" in log
