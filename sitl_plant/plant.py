@@ -115,18 +115,35 @@ class Plant:
 
     def advance(self) -> None:
         """Run the FC on this step's IMU sample, integrate one step, sample the IMU again."""
-        dt = self.step_s
-        thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, dt)
+        thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, self.step_s)
         self.commanded_thrust_n, self.commanded_torque_nm = thrust, torque
         if self.held and self.fc.armed and self.fc.mode == Mode.OFFBOARD:
-            self.held = False
-            self.release_time_us = self.time_us
-            self.fc.events.append(f"released from hold at t={self.time_s:.3f} s")
+            self._release()
+        self._integrate(thrust, torque)
+
+    def advance_external(self, thrust_n: float, torque_nm: np.ndarray) -> None:
+        """One step under a wrench an external flight controller's rotors made (N, N m FLU; the
+        rotors' limits already applied), e.g. ArduPilot's over its JSON interface. A held vehicle
+        is released once the rotors carry half its weight (it has been armed and throttled up)."""
+        self.commanded_thrust_n, self.commanded_torque_nm = thrust_n, np.asarray(torque_nm, dtype=float)
+        if self.held and thrust_n >= 0.5 * self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2:
+            self._release()
+        self._integrate(thrust_n, self.commanded_torque_nm, through_mixer=False)
+
+    def _release(self) -> None:
+        self.held = False
+        self.release_time_us = self.time_us
+        self.fc.events.append(f"released from hold at t={self.time_s:.3f} s")
+
+    def _integrate(self, thrust: float, torque: np.ndarray, through_mixer: bool = True) -> None:
+        dt = self.step_s
         if self.held:
             self.k += 1
             self.imu_sample = self.imu.sample(np.zeros(3), self._rest_specific_force())
             return
-        thrust, torque, saturated = self.mixer.realise(thrust, torque)
+        saturated = False
+        if through_mixer:
+            thrust, torque, saturated = self.mixer.realise(thrust, torque)
         self.saturated_steps += saturated
         self.last_saturated = bool(saturated)
         self.last_thrust_n, self.last_torque_nm = thrust, torque

@@ -260,6 +260,12 @@ def _parser() -> argparse.ArgumentParser:
                      help="ground-station link at ground-station rates, repeatable; default udpout:127.0.0.1:14550 (QGroundControl)")
     gcs.add_argument("--no-gcs", action="store_true", help="no ground-station link")
     parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="the flight stack to play (default px4)")
+    parser.add_argument("--physics-backend", choices=["mavlink", "ardupilot-json"], default="mavlink",
+                        help="mavlink: the plant is the flight controller (default); ardupilot-json: physics and camera "
+                             "behind a real ArduPilot SITL (arducopter --model JSON), which is the flight controller")
+    parser.add_argument("--json-address", default="127.0.0.1", help="ardupilot-json: address to listen on (default 127.0.0.1)")
+    parser.add_argument("--json-port", type=int, default=9002, help="ardupilot-json: UDP port ArduPilot sends to (default 9002)")
+    parser.add_argument("--frame", choices=["+", "x"], default="+", help="ardupilot-json: ArduCopter quad frame type")
     parser.add_argument("--clock", choices=["lockstep", "realtime"])
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
@@ -317,6 +323,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGHUP, lambda signum, frame: log_event(
         log, "sighup", logging.WARNING, action="ignored", reason="the plant has no reloadable settings; restart it to apply a new config"))
+    if args.physics_backend == "ardupilot-json":
+        from sitl_plant.json_backend import serve_ardupilot_json
+
+        return serve_ardupilot_json(config, stop, CameraPublisher, args.json_address, args.json_port, args.frame,
+                                    args.duration, args.status_file)
     return serve(config, stop, args.duration, args.status_file)
 
 
