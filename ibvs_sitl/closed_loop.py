@@ -88,7 +88,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
                 dropped += t0_us is not None
         control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD)  # an in-process FC never goes silent
         imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
-        result = control.step(imu, plant.state.quat, latest, rejected, version)
+        result = control.step(imu, plant.reported_quat, latest, rejected, version)
         for what in result.requests:
             control.supervisor.on_ack(what, _request(plant, what), now_s)
         if result.new_features is not None and t0_us is not None:

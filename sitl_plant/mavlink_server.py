@@ -238,7 +238,7 @@ class MavlinkServer:
             return "extended_sys_state_send", (mav.MAV_VTOL_STATE_UNDEFINED, landed)
         if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"):
             imu = p.imu_sample
-            rates, q_ned = flu_to_frd(imu.gyro_rad_s), quat_enu_flu_to_ned_frd(p.state.quat)
+            rates, q_ned = flu_to_frd(imu.gyro_rad_s), quat_enu_flu_to_ned_frd(p.reported_quat)
             if name == "ATTITUDE":
                 return "attitude_send", (p.time_ms, *euler_ned_frd(q_ned), *rates)
             if name == "ATTITUDE_QUATERNION":

@@ -12,11 +12,12 @@ from 0 in both cases.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from companion.image_wire import Frame
-from companion.frames import gravity_direction
+from companion.frames import gravity_direction, quat_from_euler, quat_multiply
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_controller import FlightController, Mode
 from sitl_plant.ground import ground_contact
@@ -66,7 +67,17 @@ class Plant:
         self.commanded_torque_nm = np.zeros(3)
         self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
+        bias = config.sensing.attitude_bias_deg
+        self._attitude_bias = quat_from_euler(*(math.radians(v) for v in bias)) if any(bias) else None
         self.imu_sample = self.imu.sample(self.state.omega_rad_s, self._rest_specific_force())
+
+    @property
+    def reported_quat(self) -> np.ndarray:
+        """The attitude the flight controller reports (FLU -> ENU): the truth turned by
+        ``[sensing] attitude_bias_deg``."""
+        if self._attitude_bias is None:
+            return self.state.quat
+        return quat_multiply(self.state.quat, self._attitude_bias)
 
     @property
     def time_s(self) -> float:

@@ -46,14 +46,19 @@ class Rotors:
 
 @dataclass(frozen=True)
 class Sensing:
-    """Image period (s) and pixel noise s.d. (px) of the landmark measurements."""
+    """Image period (s) and pixel noise s.d. (px) of the landmark measurements; a constant error of
+    the attitude the flight controller reports (roll, pitch, yaw in deg, body FLU: the reported
+    attitude is the true one turned by it), as a real estimator's bias."""
 
     image_period_s: float = 0.033
     noise_px: float = 0.0
+    attitude_bias_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not self.image_period_s > 0 or self.noise_px < 0:
             raise ValueError("image_period_s must be > 0 and noise_px >= 0")
+        if len(self.attitude_bias_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.attitude_bias_deg):
+            raise ValueError("attitude_bias_deg must be 3 finite angles within +-10 deg")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,30 @@
+"""How much a real estimator's attitude bias costs: Case 1 in process with the attitude the flight
+controller reports turned by 0.3 deg of pitch (``[sensing] attitude_bias_deg``), both control laws.
+Neither has integral action, so a constant bias is a constant offset; the test pins its size."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ibvs_sitl.case import load_case
+from ibvs_sitl.closed_loop import simulate
+from ibvs_sitl.shipped import resolve_case
+
+pytestmark = pytest.mark.simulation
+
+
+def _offset(name: str, bias_deg) -> np.ndarray:
+    case = load_case(resolve_case(name))
+    case = dataclasses.replace(case, sensing=dataclasses.replace(case.sensing, attitude_bias_deg=bias_deg))
+    run = simulate(case)
+    late = run.time_s >= run.time_s[-1] - 5.0
+    return (run.position_m[late] - run.goal_position_m).mean(axis=0)
+
+
+@pytest.mark.parametrize("name, low_m, high_m", [("case1", 0.04, 0.09), ("case1-level", 0.008, 0.025)])
+def test_a_03_deg_pitch_bias_becomes_a_steady_offset_along_x(name, low_m, high_m):
+    offset = _offset(name, (0.0, 0.3, 0.0))
+    print(f"{name}: 0.3 deg pitch bias -> mean offset over the last 5 s {offset.round(4)} m")
+    assert low_m <= -offset[0] <= high_m  # measured: paper 0.062 m, level 0.015 m (docs/ardupilot.md)
+    assert abs(offset[1]) < 0.005 and abs(offset[2]) < 0.005
