@@ -98,6 +98,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
     run.add_argument("--flight-stack", choices=["px4", "ardupilot"], default="px4",
                      help="the flight stack the plant plays (ardupilot: ArduCopter's modes, GUIDED_NOGPS, streams on request)")
+    run.add_argument("--ardupilot-bin", metavar="PATH",
+                     help="with --flight-stack ardupilot: fly a real ArduCopter SITL binary (build/sitl/bin/arducopter), "
+                          "the plant as its JSON physics backend (by hand: it binds TCP ports on every interface)")
+    run.add_argument("--ardupilot-truth-attitude", action="store_true", help="ArduPilot uses SITL's truth attitude, not EKF3")
     run.add_argument("--gcs", action="append", metavar="URL", default=[],
                      help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
                           "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
@@ -152,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             check_url(url)
         except ValueError as exc:
             parser.error(f"--gcs: {exc}")
+    if getattr(args, "ardupilot_bin", None) and (args.flight_stack != "ardupilot" or not Path(args.ardupilot_bin).is_file()):
+        parser.error("--ardupilot-bin needs --flight-stack ardupilot and an existing ArduCopter SITL binary")
     signal.signal(signal.SIGHUP, lambda signum, frame: print(
         "ibvs-sitl: SIGHUP ignored (the run goes on; Ctrl-C or SIGTERM stops it)", file=sys.stderr, flush=True))
     try:
@@ -180,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
-                                  log_level="DEBUG" if args.verbose else "INFO", flight_stack=args.flight_stack)
+                                  log_level="DEBUG" if args.verbose else "INFO", flight_stack=args.flight_stack,
+                                  ardupilot_bin=Path(args.ardupilot_bin) if args.ardupilot_bin else None,
+                                  ardupilot_truth_attitude=args.ardupilot_truth_attitude)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

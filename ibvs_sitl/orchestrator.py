@@ -44,6 +44,7 @@ from companion import topics
 from companion.image_wire import FrameError, decode_frame
 from companion.tomlconfig import to_toml
 from companion.zenoh_session import open_session
+from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
 from ibvs_sitl.case import Case, load_case
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
@@ -63,7 +64,8 @@ _START_TIMEOUT_S = 90.0
 class SitlOptions:
     """How to run: output mode, duration override (s), real-time clock, Zenoh router, ground-station
     links of the plant (pymavlink URLs), the processes' log level, the flight stack the plant plays
-    (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), configs."""
+    (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), a real ArduCopter SITL
+    binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), configs."""
 
     output_mode: str = "rates"
     duration_s: float | None = None
@@ -72,6 +74,8 @@ class SitlOptions:
     gcs_urls: tuple[str, ...] = ()
     log_level: str = "INFO"
     flight_stack: str = "px4"
+    ardupilot_bin: Path | None = None
+    ardupilot_truth_attitude: bool = False
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
@@ -268,9 +272,18 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         observer_conf = {"mode": "peer", "connect": [endpoint], "listen": [observer_endpoint]}
     plant = dc.replace(plant, zenoh=dc.replace(plant_zenoh, namespace=namespace))
     companion = dc.replace(companion, zenoh=dc.replace(companion_zenoh, namespace=namespace))
+    ardupilot_args = None
+    if options.ardupilot_bin is not None:
+        json_port, base_port, fc_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
+        companion = companion_for_ardupilot(companion, fc_port)
+        (folder / "ardupilot").mkdir(exist_ok=True)
+        ardupilot_args = arducopter_args(options.ardupilot_bin, folder, plant, json_port, base_port, fc_port,
+                                         options.ardupilot_truth_attitude)
     plant_path, companion_path = write_configs(case, case_path, plant, companion, folder)
     py = sys.executable
     plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path), "--log-level", options.log_level]
+    if ardupilot_args is not None:
+        plant_args += ["--physics-backend", "ardupilot-json", "--json-port", str(json_port)]
     companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path), "--tlog", str(folder / "companion.tlog"),
                       "--log-level", options.log_level]
     children: list[ChildProcess] = []
@@ -284,11 +297,15 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         with open_session(**observer_conf) as session:
             obs = observe(session, namespace, plant.frames.encoding)
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
+            if ardupilot_args is not None:  # the plant steps only when ArduPilot sends servo packets
+                time.sleep(1.0)
+                children.append(ChildProcess("arducopter", ardupilot_args, folder / "ardupilot.log", {}, folder / "ardupilot"))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:
-                children[0].check()
+                check()
                 if time.perf_counter() - started > _START_TIMEOUT_S:
-                    raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n" + children[0].tail())
+                    raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n"
+                                      + "\n".join(child.tail() for child in children))
                 time.sleep(0.02)
             children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log"))
             try:
@@ -296,7 +313,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
             except ChildFailed as exc:
                 if exc.code is not None:
                     raise
-                raise ChildFailed("ibvs-companion", None, f"{exc.tail}\n{children[1].tail()}") from None
+                raise ChildFailed("ibvs-companion", None, f"{exc.tail}\n{children[-1].tail()}") from None
             for child in reversed(children):
                 child.stop()
     finally:

@@ -1,0 +1,58 @@
+"""``ibvs-sitl run --flight-stack ardupilot --ardupilot-bin PATH``: a real ArduCopter SITL binary as
+the flight controller, between the plant (its JSON physics backend) and the companion.
+
+Three processes: ``sitl-plant --physics-backend ardupilot-json`` (physics and
+camera), ``arducopter --model JSON`` (ArduPilot: EKF3, GUIDED_NOGPS, the rate
+loop, the mixer) with ``configs/ardupilot/companion.parm`` and the SITL-only
+settings below, and ``ibvs-companion`` with ``configs/ardupilot/companion.toml``
+on ArduPilot's SERIAL0, which ArduPilot sends to the companion's UDP port.
+ArduPilot binds its other serial ports on TCP (``--base-port``, a free port
+here) on every interface: run it where that is acceptable (a container or a
+network namespace). Not run in CI (no ArduPilot binary there): by hand.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+from companion.config import CompanionConfig, load_companion_config
+from ibvs_sitl.shipped import configs_dir
+from sitl_plant.config import PlantConfig
+
+__all__ = ["ARDUPILOT_PARM", "ARDUPILOT_COMPANION", "SITL_ONLY_PARAMS", "companion_for_ardupilot", "arducopter_args"]
+
+ARDUPILOT_PARM = configs_dir() / "ardupilot" / "companion.parm"
+ARDUPILOT_COMPANION = configs_dir() / "ardupilot" / "companion.toml"
+SITL_ONLY_PARAMS = {
+    "ARMING_CHECK": 0,     # SITL has no RC calibration, safety switch or GPS wait worth checking here
+    "FS_THR_ENABLE": 0,    # no RC transmitter: no throttle failsafe
+    "FS_GCS_ENABLE": 0,
+    "SIM_RATE_HZ": 1000,   # one servo packet per 1 ms physics step
+}
+
+
+def companion_for_ardupilot(companion: CompanionConfig, fc_port: int) -> CompanionConfig:
+    """``companion`` (the case's target and gains) with the ArduPilot side of
+    ``configs/ardupilot/companion.toml``, listening for ArduPilot on UDP ``fc_port``."""
+    shipped = load_companion_config(ARDUPILOT_COMPANION, environ={})
+    return dc.replace(
+        companion,
+        mavlink=dc.replace(shipped.mavlink, url=f"udpin:127.0.0.1:{fc_port}"),
+        output=dc.replace(shipped.output, mode="rates"),
+        clock=dc.replace(shipped.clock, lockstep=False),
+    )
+
+
+def arducopter_args(binary: Path, folder: Path, plant: PlantConfig, json_port: int, base_port: int, fc_port: int,
+                    truth_attitude: bool = False) -> list[str]:
+    """The ArduCopter SITL command line of a run; writes the SITL-only parameters into ``folder``."""
+    extra = dict(SITL_ONLY_PARAMS, FRAME_TYPE=0)
+    if truth_attitude:
+        extra["AHRS_EKF_TYPE"] = 10  # SITL's truth instead of EKF3
+    sitl_parm = folder.resolve() / "sitl-only.parm"
+    sitl_parm.write_text("".join(f"{k} {v}\n" for k, v in extra.items()))
+    g = plant.gps
+    return [str(binary), "--model", "JSON", "--speedup", "1", "--wipe", "--sim-address", "127.0.0.1",
+            "--sim-port-out", str(json_port), "--base-port", str(base_port), "--serial0", f"udpclient:127.0.0.1:{fc_port}",
+            "--home", f"{g.origin_lat_deg},{g.origin_lon_deg},0,0", "--defaults", f"{ARDUPILOT_PARM},{sitl_parm}"]
