@@ -182,12 +182,12 @@ class ControlStep:
         decision = self.supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
         command = None
         if decision.output != "none":
-            command, problem = self._command(decision.output, imu, y, problem)
+            command, problem = self._command(decision.output, imu, y, problem, attitude_q_enu_flu)
         return StepResult(decision.output, command, decision.requests, tuple(self.supervisor.drain_transitions()),
                           new_features, problem)
 
-    def _command(self, output: str, imu: ImuSample, y: np.ndarray | None,
-                 problem: tuple[str, str] | None) -> tuple[RateCommand | TorqueCommand | None, tuple[str, str] | None]:
+    def _command(self, output: str, imu: ImuSample, y: np.ndarray | None, problem: tuple[str, str] | None,
+                 attitude_q: np.ndarray | None = None) -> tuple[RateCommand | TorqueCommand | None, tuple[str, str] | None]:
         """Eq. 56 on the newest view (``hold``: on ``s*``), mapped to a setpoint; or None and why not."""
         if y is None or self._view is None:
             return None, ("no_attitude", "no attitude or features yet: nothing sent")
@@ -201,4 +201,4 @@ class ControlStep:
         if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro.tolist()))):
             return None, ("nan_output", "non-finite controller input or output: nothing sent")
         self.counts[f"output_{output}"] += 1
-        return self.mapper.map(out.thrust_n, out.torque_nm, gyro), problem
+        return self.mapper.map(out.thrust_n, out.torque_nm, gyro, attitude_q), problem

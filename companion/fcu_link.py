@@ -138,8 +138,10 @@ class MavlinkFcuLink:
     def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None:
         c = self.config
         if isinstance(command, RateCommand):
-            self.link.mav.set_attitude_target_send(time_us // 1000, c.target_system, c.target_component, 128, [1.0, 0.0, 0.0, 0.0],
-                                                   *command.rates_frd_rad_s, command.thrust_norm)
+            with_attitude = command.attitude_ned_frd is not None
+            q = command.attitude_ned_frd.tolist() if with_attitude else [1.0, 0.0, 0.0, 0.0]
+            self.link.mav.set_attitude_target_send(time_us // 1000, c.target_system, c.target_component, 0 if with_attitude else 128,
+                                                   q, *command.rates_frd_rad_s, command.thrust_norm)
         else:
             controls = [*command.torque_frd_norm, command.thrust_norm, 0.0, 0.0, 0.0, 0.0]
             self.link.mav.set_actuator_control_target_send(time_us, 0, c.target_system, c.target_component, controls)

@@ -1,7 +1,10 @@
 """Thrust (N) and torque (N m, FLU) -> normalized MAVLink setpoints, with saturation counts.
 
 ``rates``: SET_ATTITUDE_TARGET, type_mask 128 (attitude ignored), body rates
-FRD rad/s and thrust [0, 1]. The torque is flown through the flight
+FRD rad/s and thrust [0, 1]; with ``rates_with_attitude``, type_mask 0 and the
+attitude measured at the same sample as the attitude target, so that a flight
+controller that integrates commanded rates into an attitude target (ArduCopter's
+GUIDED) has it follow the vehicle instead of accumulating the rate errors. The torque is flown through the flight
 controller's rate loop ``tau = k (rate_sp - gyro)`` by sending
 ``rate_sp = gyro + tau / k``, with ``gyro`` the rate of the same IMU sample
 the FC uses (exact against sitl-plant; against PX4 set ``k`` to its rate-loop
@@ -16,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.frames import flu_to_frd
+from companion.frames import flu_to_frd, quat_enu_flu_to_ned_frd
 
 __all__ = ["OutputConfig", "RateCommand", "TorqueCommand", "SetpointMapper"]
 
@@ -31,6 +34,7 @@ class OutputConfig:
     """
 
     mode: Literal["rates", "torque"] = "rates"
+    rates_with_attitude: bool = False
     thrust_max_n: float = 24.0
     torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
     rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
@@ -44,10 +48,12 @@ class OutputConfig:
 
 @dataclass(frozen=True)
 class RateCommand:
-    """Body rates (rad/s, FRD) and thrust [0, 1]."""
+    """Body rates (rad/s, FRD) and thrust [0, 1]; optionally the attitude target (w, x, y, z:
+    FRD -> NED) to send with them."""
 
     rates_frd_rad_s: np.ndarray
     thrust_norm: float
+    attitude_ned_frd: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -73,11 +79,17 @@ class SetpointMapper:
             value = min(max(value, 0.0), 1.0)
         return value
 
-    def map(self, thrust_n: float, torque_flu_nm: np.ndarray, gyro_flu_rad_s: np.ndarray) -> RateCommand | TorqueCommand:
+    def map(self, thrust_n: float, torque_flu_nm: np.ndarray, gyro_flu_rad_s: np.ndarray,
+            attitude_enu_flu: np.ndarray | None = None) -> RateCommand | TorqueCommand:
+        """The command of eq. 56's thrust (N) and torque (N m, FLU) at the IMU sample's rate
+        (rad/s, FLU) and attitude (w, x, y, z: FLU -> ENU; sent only with ``rates_with_attitude``)."""
         thrust = self._thrust(thrust_n)
         if self.config.mode == "rates":
             rates_flu = gyro_flu_rad_s + torque_flu_nm / np.asarray(self.config.rate_gain_nm_s)
-            return RateCommand(flu_to_frd(rates_flu), thrust)
+            attitude = None
+            if self.config.rates_with_attitude and attitude_enu_flu is not None:
+                attitude = quat_enu_flu_to_ned_frd(np.asarray(attitude_enu_flu, dtype=float))
+            return RateCommand(flu_to_frd(rates_flu), thrust, attitude)
         torque = flu_to_frd(torque_flu_nm) / np.asarray(self.config.torque_max_nm)
         if np.any(np.abs(torque) > 1.0):
             self.torque_saturations += 1

@@ -94,10 +94,13 @@ class RateSetpoint:
 
 @dataclass(frozen=True)
 class AttitudeSetpoint:
-    """Attitude (w, x, y, z; FLU -> ENU) and normalized thrust [0, 1]."""
+    """Attitude (w, x, y, z; FLU -> ENU) and normalized thrust [0, 1]; optionally body rates
+    (rad/s, FLU) fed forward: ``rate_sp = rates + attitude_gain * e`` (SET_ATTITUDE_TARGET with
+    neither the attitude nor the rates ignored, as ArduCopter's GUIDED flies it)."""
 
     quat_enu_flu: np.ndarray
     thrust_norm: float
+    rates_flu_rad_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -239,7 +242,10 @@ class FlightController:
         if isinstance(sp, RateSetpoint):
             return thrust, self.rate_loop(sp.rates_flu_rad_s, gyro_flu)
         if isinstance(sp, AttitudeSetpoint):
-            return thrust, self.rate_loop(self.attitude_loop(quat, sp.quat_enu_flu), gyro_flu)
+            rates_sp = self.attitude_loop(quat, sp.quat_enu_flu)
+            if sp.rates_flu_rad_s is not None:
+                rates_sp = rates_sp + sp.rates_flu_rad_s
+            return thrust, self.rate_loop(rates_sp, gyro_flu)
         return thrust, np.clip(sp.torque_flu_norm, -1.0, 1.0) * np.asarray(p.torque_max_nm)
 
     def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, np.ndarray]:

@@ -35,7 +35,7 @@ sees the companion's HEARTBEAT and STATUSTEXT, and a command it sends to
 component 191 reaches the companion. Messages for 1/1 are handled, not forwarded.
 
 In: SET_ATTITUDE_TARGET (type_mask 128: body rates + thrust; 7: attitude +
-thrust), SET_ACTUATOR_CONTROL_TARGET group 0 (roll, pitch, yaw torque,
+thrust; 0: attitude + body rates fed forward + thrust), SET_ACTUATOR_CONTROL_TARGET group 0 (roll, pitch, yaw torque,
 thrust, normalized), COMMAND_LONG (ARM_DISARM 400, DO_SET_MODE 176, NAV_LAND
 21, SET_MESSAGE_INTERVAL 511, GET_MESSAGE_INTERVAL 510, REQUEST_MESSAGE 512 of
 any streamed message, AUTOPILOT_VERSION or HOME_POSITION,
@@ -349,15 +349,17 @@ class MavlinkServer:
             return
         mask = msg.type_mask
         thrust = float(msg.thrust)
+        rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
         if mask & 128:
-            sp = RateSetpoint(frd_to_flu(np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])), thrust)
+            sp = RateSetpoint(frd_to_flu(rates_frd), thrust)
         else:
             q = np.array(msg.q, dtype=float)
             norm = float(np.linalg.norm(q))
             if abs(norm - 1.0) > 1e-3:
                 self._reject("SET_ATTITUDE_TARGET quaternion not unit")
                 return
-            sp = AttitudeSetpoint(quat_ned_frd_to_enu_flu(q / norm), thrust)
+            feedforward = frd_to_flu(rates_frd) if mask & 0b111 == 0 else None  # no rate ignored: rates fed forward
+            sp = AttitudeSetpoint(quat_ned_frd_to_enu_flu(q / norm), thrust, feedforward)
         self._accept_setpoint(sp, stamp_step=msg.time_boot_ms / (self.plant.step_s * 1e3))
 
     def _on_set_actuator_control_target(self, link, msg) -> None:

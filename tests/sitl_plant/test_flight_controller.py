@@ -6,7 +6,7 @@ import pytest
 
 from companion.frames import quat_from_euler
 from sitl_plant.config import load_plant_config
-from sitl_plant.flight_controller import FlightController, Mode, RateSetpoint, TorqueSetpoint
+from sitl_plant.flight_controller import AttitudeSetpoint, FlightController, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant
 from tests.conftest import ROOT
 
@@ -61,6 +61,21 @@ def test_rate_loop_is_exactly_invertible():
     torque = np.array([0.12, -0.4, 0.02])
     rate_sp = gyro + torque / np.asarray(fc.params.rate_gain_nm_s)
     np.testing.assert_allclose(fc.rate_loop(rate_sp, gyro), torque, atol=1e-15)
+
+
+def test_attitude_with_rates_fed_forward_flies_the_rates_when_the_attitude_is_the_vehicles():
+    # what the companion sends with [output] rates_with_attitude: the measured attitude and the rates
+    fc = FlightController()
+    fc.armed, fc.mode = True, Mode.OFFBOARD
+    q = quat_from_euler(0.1, -0.2, 0.3)
+    gyro, rates = np.array([0.3, -1.2, 0.05]), np.array([0.5, 0.1, -0.2])
+    fc.on_setpoint(AttitudeSetpoint(q, 0.4, rates), 0.0)
+    _, torque = fc.update(0.0, q, gyro, np.zeros(3), 0.001)
+    np.testing.assert_allclose(torque, fc.rate_loop(rates, gyro), atol=1e-12)
+    ahead = quat_from_euler(0.1, -0.2, 0.35)  # the target ahead in yaw: the attitude loop adds its rate
+    fc.on_setpoint(AttitudeSetpoint(ahead, 0.4, rates), 0.0)
+    _, torque = fc.update(0.0, q, gyro, np.zeros(3), 0.001)
+    assert torque[2] > fc.rate_loop(rates, gyro)[2]
 
 
 def test_torque_setpoint_is_normalized_flu_scaled_to_newton_metres():
