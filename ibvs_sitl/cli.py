@@ -15,7 +15,7 @@ edit.
 
 Exit codes: 0 the run finished (converged or not: see the summary), 1 a child
 process failed (its exit code and last log lines are printed), 2 bad
-arguments or case file, 130 interrupted (every child is ended).
+arguments or case file, 130 interrupted by Ctrl-C or SIGTERM (every child is ended).
 """
 
 from __future__ import annotations
@@ -158,6 +158,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--gcs: {exc}")
     if getattr(args, "ardupilot_bin", None) and (args.flight_stack != "ardupilot" or not Path(args.ardupilot_bin).is_file()):
         parser.error("--ardupilot-bin needs --flight-stack ardupilot and an existing ArduCopter SITL binary")
+    # Ctrl-C and SIGTERM both end every child and exit 130, even when started with SIGINT ignored
+    # (as a shell starts background jobs): the children run in sessions of their own
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     signal.signal(signal.SIGHUP, lambda signum, frame: print(
         "ibvs-sitl: SIGHUP ignored (the run goes on; Ctrl-C or SIGTERM stops it)", file=sys.stderr, flush=True))
     try:

@@ -108,10 +108,11 @@ def test_crashed_child_is_reported_with_exit_code_and_log_tail_and_the_other_is_
     assert _processes_with(str(folder)) == []
 
 
-def test_ctrl_c_ends_every_child(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_ends_every_child(tmp_path, signum):
     proc, folder = _start_and_wait_for_children(tmp_path)
     assert len(_processes_with(str(folder))) == 2
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert _processes_with(str(folder)) == []
