@@ -168,7 +168,7 @@ class Companion:
                 log_event(log, "flight_stack", name=event.stack)
             if self._streams_asked_s is None:
                 self._ask_streams(link, now_wall_s, "first heartbeat")
-            self.step.supervisor.on_fcu_heartbeat(now_wall_s, event.offboard)
+            self.step.supervisor.on_fcu_heartbeat(now_wall_s, event.offboard, event.armed)
         elif isinstance(event, FrameAnnounced):
             self.announced_stamp_us = event.time_us
         elif isinstance(event, CommandAck):

@@ -9,6 +9,14 @@ process is alive.
       -(a heartbeat in the offboard mode)-> ARM_PENDING -> ACTIVE
       -(features older than stale_land_s)-> LANDING
     any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
+    ACTIVE -(a heartbeat out of the offboard mode, or disarmed)-> DONE
+    WAIT_FCU -(the FCU back after a flight, its clock not reset)-> DONE
+    DONE, LANDING -(the FCU restarted: its clock went back)-> WAIT_FEATURES
+
+The companion never takes a vehicle back: once the flight controller has left the offboard mode
+(a pilot, or its own failsafe landing), disarmed, or come back from a silence after a flight, the
+companion sends nothing more (DONE) until the flight controller restarts (its clock starts again)
+or the daemon does. LANDING and DONE survive a heartbeat loss.
 
 The offboard mode counts as granted only when a heartbeat shows it: an accepted
 ACK alone is not enough (PX4 acknowledges OFFBOARD it then does not enter); after
@@ -58,10 +66,15 @@ class State(Enum):
     ARM_PENDING = "ARM_PENDING"
     ACTIVE = "ACTIVE"
     LANDING = "LANDING"
+    DONE = "DONE"
     STOPPED = "STOPPED"
 
 
 _STREAMING_STATES = {State.STREAMING, State.OFFBOARD_PENDING, State.ARM_PENDING, State.ACTIVE}
+_STICKY_STATES = {State.LANDING, State.DONE, State.STOPPED}
+_DISAGREEING_HEARTBEATS = 2
+"""Heartbeats in a row out of offboard (or disarmed) that end the flight: one may still show the
+state from before the ACK the companion acted on."""
 
 
 @dataclass(frozen=True)
@@ -83,22 +96,38 @@ class Supervisor:
     _stream_start: float = 0.0
     _last_request: float = -1e9
     _pending: tuple[str, ...] = ()
+    _flew: bool = False
+    _disagreeing: int = 0
 
     def _go(self, state: State, why: str) -> None:
         if state != self.state:
             self.transitions.append((self.state.value, state.value, why))
             self.state = state
+            if state == State.ACTIVE:
+                self._flew, self._disagreeing = True, 0
+            if state in (State.DONE, State.STOPPED):
+                self._pending = ()
 
     def drain_transitions(self) -> list[tuple[str, str, str]]:
         out, self.transitions = self.transitions, []
         return out
 
     # ---- inputs ---------------------------------------------------------------------
-    def on_fcu_heartbeat(self, wall_s: float, offboard: bool | None = None) -> None:
-        """A heartbeat at ``wall_s``; ``offboard``: whether it shows the offboard mode (None: unknown)."""
+    def on_fcu_heartbeat(self, wall_s: float, offboard: bool | None = None, armed: bool | None = None) -> None:
+        """A heartbeat at ``wall_s``; ``offboard``: whether it shows the offboard mode, ``armed`` its
+        armed flag (None: unknown)."""
         self._last_heartbeat_wall = wall_s
         if self.state == State.WAIT_FCU:
-            self._go(State.WAIT_FEATURES, "FCU heartbeat")
+            if self._flew:
+                self._go(State.DONE, "FCU back after a flight it may have ended without us: not taking it back "
+                                     "(restart the FCU or the daemon to fly again)")
+            else:
+                self._go(State.WAIT_FEATURES, "FCU heartbeat")
+        if self.state == State.ACTIVE:
+            self._disagreeing = self._disagreeing + 1 if offboard is False or armed is False else 0
+            if self._disagreeing >= _DISAGREEING_HEARTBEATS:
+                self._go(State.DONE, "the FCU left the offboard mode: a pilot or its failsafe has the vehicle"
+                         if offboard is False else "the FCU disarmed")
         if self.state == State.OFFBOARD_PENDING and offboard:
             if self.startup.arm:
                 self._go(State.ARM_PENDING, "offboard mode confirmed by the heartbeat")
@@ -114,16 +143,22 @@ class Supervisor:
         return self._last_heartbeat_wall
 
     def check_fcu(self, wall_s: float) -> None:
-        if self.state in (State.WAIT_FCU, State.STOPPED) or self._last_heartbeat_wall is None:
+        if self.state in (State.WAIT_FCU, *_STICKY_STATES) or self._last_heartbeat_wall is None:
             return
         if wall_s - self._last_heartbeat_wall > self.failsafe.fcu_timeout_s:
             self._go(State.WAIT_FCU, f"FCU heartbeat lost for {self.failsafe.fcu_timeout_s:g} s: stop streaming")
 
     def on_fcu_restart(self) -> None:
-        """The FCU's clock went back: it rebooted, so the start-up sequence begins again."""
+        """The FCU's clock went back: it rebooted, so the start-up sequence begins again (a new flight)."""
+        self._flew = False
         if self.state not in (State.WAIT_FCU, State.STOPPED):
             self._go(State.WAIT_FEATURES, "FCU restarted")
         self._pending = ()
+
+    @property
+    def done(self) -> bool:
+        """The flight ended without the companion (DONE): it sends nothing until the FCU restarts."""
+        return self.state == State.DONE
 
     def on_ack(self, request: str, accepted: bool, fc_time_s: float) -> None:
         if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:

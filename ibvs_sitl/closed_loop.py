@@ -86,7 +86,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             else:
                 rejected = True
                 dropped += t0_us is not None
-        control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD)  # an in-process FC never goes silent
+        # an in-process FC never goes silent; its "heartbeat" every step tells its mode and armed state
+        control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD, plant.fc.armed)
         imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
         result = control.step(imu, plant.reported_quat, latest, rejected, version)
         for what in result.requests:

@@ -164,7 +164,10 @@ def test_fcu_heartbeat_loss_stops_the_stream(companion_vs_peers):
         if msg is not None:
             fcu.received.append(msg)
     assert len(fcu.setpoints()) == count
-    assert "to=WAIT_FCU" in proc.output()
+    out = proc.output()
+    # WAIT_FCU; or LANDING, if the features (stamped in the FCU clock this test moves) went stale
+    # first: a heartbeat loss does not leave LANDING (it never restarts a flight it was landing)
+    assert "to=WAIT_FCU" in out or ("to=LANDING" in out and "to=WAIT_FCU" not in out.split("to=LANDING")[1])
 
 
 @pytest.mark.parametrize("companion_vs_peers", [{"IBVS_CAMERA_SOURCE": '"topic"', "IBVS_CAMERA_FX_PX": "50.0"}], indirect=True)

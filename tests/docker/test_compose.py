@@ -131,15 +131,12 @@ def test_companion_cut_off_for_2_s_makes_the_plant_land_on_its_offboard_failsafe
     events = json.loads((p.folder / "summary.json").read_text())["failsafe_events"]
     assert any("failsafe: offboard setpoints lost" in e for e in events), events
     touchdowns = [float(e.split("touchdown at ")[1].split()[0]) for e in events if "touchdown at" in e]
-    if touchdowns:  # the plant's failsafe landed it
-        assert max(touchdowns) <= 1.0 and any("landed, disarmed" in e for e in events), events
-    else:
-        # the other documented outcome: the cut also outlasted the companion's 3 s FCU heartbeat
-        # timeout (heartbeats come at 1 Hz, so a 2 s cut is a 2-4 s gap); it then ran its start-up
-        # again and took OFFBOARD back from the landing (whether it may is issue 13's question)
-        companion_log = (p.folder / "companion.log").read_text()
-        assert "FCU heartbeat lost" in companion_log, companion_log[-3000:]
-        assert "mode AUTO_LAND -> OFFBOARD" in (p.folder / "plant.log").read_text()
+    # the plant's failsafe lands it, and the companion never takes it back: whether the cut also
+    # outlasted its 3 s FCU heartbeat timeout (heartbeats come at 1 Hz, so a 2 s cut is a 2-4 s
+    # gap) or not, it sees the FCU out of OFFBOARD (or back after a flight) and sends nothing more
+    assert touchdowns and max(touchdowns) <= 1.0 and any("landed, disarmed" in e for e in events), events
+    assert "mode AUTO_LAND -> OFFBOARD" not in (p.folder / "plant.log").read_text()
+    assert "to=DONE" in (p.folder / "companion.log").read_text()
 
 
 def test_plant_killed_and_restarted_the_companion_starts_up_again_and_flies(project):
