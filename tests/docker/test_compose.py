@@ -136,7 +136,8 @@ def test_companion_cut_off_for_2_s_makes_the_plant_land_on_its_offboard_failsafe
     # gap) or not, it sees the FCU out of OFFBOARD (or back after a flight) and sends nothing more
     assert touchdowns and max(touchdowns) <= 1.0 and any("landed, disarmed" in e for e in events), events
     assert "mode AUTO_LAND -> OFFBOARD" not in (p.folder / "plant.log").read_text()
-    assert "to=DONE" in (p.folder / "companion.log").read_text()
+    companion_log = (p.folder / "companion.log").read_text()
+    assert "to=DONE" in companion_log or "to=LANDING" in companion_log, companion_log[-3000:]  # LANDING: its frames went stale
 
 
 def test_plant_killed_and_restarted_the_companion_starts_up_again_and_flies(project):
