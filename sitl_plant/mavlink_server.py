@@ -41,7 +41,8 @@ thrust, normalized), COMMAND_LONG (ARM_DISARM 400, DO_SET_MODE 176, NAV_LAND
 any streamed message, AUTOPILOT_VERSION or HOME_POSITION,
 REQUEST_AUTOPILOT_CAPABILITIES 520), SET_MODE, PARAM_REQUEST_LIST /
 PARAM_REQUEST_READ / PARAM_SET, TIMESYNC. Unused COMMAND_LONG parameters may
-hold anything (MAVSDK sends NaN). Anything malformed (non-finite values, bad
+hold anything (MAVSDK sends NaN). A PARAM_SET outside the parameter's bounds
+(:data:`PARAMS`) is refused with a STATUSTEXT and the kept value echoed. Anything malformed (non-finite values, bad
 CRC, bad signature) is counted by reason, logged once per reason, and ignored.
 """
 
@@ -100,21 +101,23 @@ class _Param:
     field: str
     index: int | None = None  # element of a tuple field
     writable: bool = True
+    low: float = 0.0  # a PARAM_SET outside [low, high] is refused and the value kept (as PX4 bounds them)
+    high: float = math.inf
 
 PARAMS = [
-    _Param("FC_THR_MAX_N", "fc", "thrust_max_n"),
-    *[_Param(f"FC_TRQ_MAX_{a}", "fc", "torque_max_nm", i) for i, a in enumerate("RPY")],
-    *[_Param(f"FC_RATE_K_{a}", "fc", "rate_gain_nm_s", i) for i, a in enumerate("XYZ")],
-    *[_Param(f"FC_ATT_K_{a}", "fc", "attitude_gain_1_s", i) for i, a in enumerate("XYZ")],
-    _Param("COM_OF_LOSS_T", "fc", "offboard_loss_timeout_s"),
-    _Param("FC_OFB_MIN_HZ", "fc", "offboard_min_rate_hz"),
-    _Param("FC_OFB_MIN_S", "fc", "offboard_min_stream_s"),
-    _Param("MPC_LAND_SPEED", "fc", "land_speed_m_s"),
+    _Param("FC_THR_MAX_N", "fc", "thrust_max_n", low=1.0, high=500.0),
+    *[_Param(f"FC_TRQ_MAX_{a}", "fc", "torque_max_nm", i, low=0.001, high=100.0) for i, a in enumerate("RPY")],
+    *[_Param(f"FC_RATE_K_{a}", "fc", "rate_gain_nm_s", i, low=0.001, high=100.0) for i, a in enumerate("XYZ")],
+    *[_Param(f"FC_ATT_K_{a}", "fc", "attitude_gain_1_s", i, low=0.0, high=100.0) for i, a in enumerate("XYZ")],
+    _Param("COM_OF_LOSS_T", "fc", "offboard_loss_timeout_s", low=0.1, high=60.0),  # PX4: 0-60 s
+    _Param("FC_OFB_MIN_HZ", "fc", "offboard_min_rate_hz", low=0.5, high=1000.0),
+    _Param("FC_OFB_MIN_S", "fc", "offboard_min_stream_s", low=0.0, high=10.0),
+    _Param("MPC_LAND_SPEED", "fc", "land_speed_m_s", low=0.1, high=5.0),
     _Param("SIM_MASS_KG", "sim", "mass_kg", writable=False),
     _Param("SIM_STEP_S", "sim", "step_s", writable=False),
     _Param("SIM_IMU_RATE_HZ", "sim", "imu_rate_hz", writable=False),
     _Param("SIM_LOCKSTEP", "sim", "lockstep", writable=False),
-    _Param("SIM_CAM_STALL_S", "fault", "camera_stall_s"),
+    _Param("SIM_CAM_STALL_S", "fault", "camera_stall_s", high=600.0),
 ]
 """FC_TRQ_MAX_R/P/Y are the FRD roll/pitch/yaw torques (N m) of a normalized actuator control of 1;
 FC_RATE_K_X/Y/Z the rate-loop gains (N m per rad/s, FLU axes: the same magnitudes in FRD).
@@ -540,8 +543,10 @@ class MavlinkServer:
             return
         param = PARAMS[i]
         value = float(msg.param_value)
-        if not param.writable or not math.isfinite(value) or value < 0:
-            self.plant.fc.events.append(f"param {param.name} refused: {'read-only' if not param.writable else 'bad value'}")
+        if not param.writable:
+            self.plant.fc.events.append(f"param {param.name} refused: read-only")
+        elif not (math.isfinite(value) and param.low <= value <= param.high):
+            self.plant.fc.events.append(f"param {param.name} refused: {value:g} outside [{param.low:g}, {param.high:g}]")
         elif param.section == "fault":
             self.plant.stall_camera(value)
         else:

@@ -179,6 +179,21 @@ def test_parameters_read_and_set_round_trip(plant):
     assert wait_for(link, "PARAM_VALUE", 2.0, lambda m: m.param_id == "SIM_MASS_KG").param_value == pytest.approx(0.9)
 
 
+@pytest.mark.parametrize("name, bad, kept", [
+    ("FC_OFB_MIN_HZ", 0.0, 2.0),      # would divide by zero and refuse every setpoint
+    ("COM_OF_LOSS_T", 1e6, 1.0),      # would remove the offboard-loss failsafe
+    ("MPC_LAND_SPEED", 0.0, 0.5),     # would hover instead of landing
+    ("FC_THR_MAX_N", math.inf, 24.0),
+])
+def test_a_parameter_outside_its_bounds_is_refused_and_its_value_echoed(plant, name, bad, kept):
+    link, _ = plant
+    link.mav.param_set_send(1, 1, name.encode(), bad, mav.MAV_PARAM_TYPE_REAL32)
+    echo = wait_for(link, "PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+    assert echo.param_value == pytest.approx(kept)
+    text = wait_for(link, "STATUSTEXT", 2.0, lambda m: name in m.text)
+    assert "refused" in text.text and "outside" in text.text
+
+
 def test_garbage_and_nan_are_counted_not_fatal(plant):
     link, proc = plant
     link.write(b"\xfd\x09garbage-that-is-not-mavlink" * 20)
