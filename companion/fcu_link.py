@@ -11,11 +11,13 @@ and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
   :class:`Attitude` (FLU -> ENU); HIGHRES_IMU (FRD) -> :class:`ImuSample`
   (FLU); CAMERA_TRIGGER -> :class:`FrameAnnounced`; COMMAND_ACK of our
   requests -> :class:`CommandAck`; garbage, bad signatures, non-unit or
-  non-finite attitudes -> :class:`BadInput`. Only messages from the target
+  non-finite attitudes, IMU values beyond any sensor's range -> :class:`BadInput`. Only
+  messages from the target
   system and component count.
 * out: :class:`~companion.setpoints.RateCommand` -> SET_ATTITUDE_TARGET
-  (type mask 128: body rates FRD + thrust, ``time_boot_ms`` = the IMU sample's
-  time), :class:`~companion.setpoints.TorqueCommand` ->
+  (type mask 128: body rates FRD + thrust, or 0 with the measured attitude
+  under ``rates_with_attitude``; ``time_boot_ms`` = the IMU sample's time, mod 2^32
+  ms so it wraps after 49.7 days instead of failing), :class:`~companion.setpoints.TorqueCommand` ->
   SET_ACTUATOR_CONTROL_TARGET group 0; the requests ``offboard`` (DO_SET_MODE
   of the flight stack's offboard mode: PX4 OFFBOARD, ArduPilot GUIDED_NOGPS),
   ``arm``, ``land``, ``heartbeat`` (REQUEST_MESSAGE HEARTBEAT: the mode is
@@ -47,6 +49,10 @@ from companion.setpoints import RateCommand, TorqueCommand
 __all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
 
 mav = mavutil.mavlink
+GYRO_RANGE_RAD_S = 35.0
+"""An IMU rate beyond +-2000 deg/s (a MEMS gyro's widest range) is no measurement: refused."""
+ACCEL_RANGE_M_S2 = 16 * 9.81 * 2
+"""+-32 g, twice the widest common accelerometer range."""
 _REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: "offboard", mav.MAV_CMD_COMPONENT_ARM_DISARM: "arm", mav.MAV_CMD_NAV_LAND: "land"}
 
 
@@ -140,7 +146,8 @@ class MavlinkFcuLink:
         if isinstance(command, RateCommand):
             with_attitude = command.attitude_ned_frd is not None
             q = command.attitude_ned_frd.tolist() if with_attitude else [1.0, 0.0, 0.0, 0.0]
-            self.link.mav.set_attitude_target_send(time_us // 1000, c.target_system, c.target_component, 0 if with_attitude else 128,
+            self.link.mav.set_attitude_target_send((time_us // 1000) & 0xFFFFFFFF, c.target_system, c.target_component,
+                                                   0 if with_attitude else 128,
                                                    q, *command.rates_frd_rad_s, command.thrust_norm)
         else:
             controls = [*command.torque_frd_norm, command.thrust_norm, 0.0, 0.0, 0.0, 0.0]
@@ -210,8 +217,10 @@ class MavlinkFcuLink:
             return Heartbeat(self.stack.name, self.stack.is_offboard(msg.custom_mode),
                              bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED))
         if kind == "HIGHRES_IMU":
-            return ImuSample(int(msg.time_usec), frd_to_flu(np.array([msg.xgyro, msg.ygyro, msg.zgyro])),
-                             frd_to_flu(np.array([msg.xacc, msg.yacc, msg.zacc])))
+            gyro, accel = np.array([msg.xgyro, msg.ygyro, msg.zgyro]), np.array([msg.xacc, msg.yacc, msg.zacc])
+            if np.any(np.abs(gyro) > GYRO_RANGE_RAD_S) or np.any(np.abs(accel) > ACCEL_RANGE_M_S2):
+                return BadInput(f"HIGHRES_IMU out of range: beyond +-{GYRO_RANGE_RAD_S:g} rad/s or +-{ACCEL_RANGE_M_S2:g} m/s^2")
+            return ImuSample(int(msg.time_usec), frd_to_flu(gyro), frd_to_flu(accel))
         if kind == "ATTITUDE_QUATERNION":
             q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
             if not (np.all(np.isfinite(q)) and abs(float(q @ q) - 1.0) < 1e-3):

@@ -23,14 +23,21 @@ Camera info (``<ns>/camera/info``) is JSON: ``{"width", "height", "fx", "fy",
 from __future__ import annotations
 
 import json
+import os
 import struct
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 
-import cv2
-import numpy as np
+MAX_FRAME_PIXELS = 4096 * 4096
+"""The pixel budget of a frame: a larger one (announced or inside a JPEG) is refused before it is
+decoded, so a 367-byte JPEG declaring 30000 x 30000 px cannot take gigabytes."""
+# OpenCV's own guard, read by its decoders before they allocate (default 2^30 px); set before cv2 loads
+os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(MAX_FRAME_PIXELS))
 
-__all__ = ["Frame", "FrameError", "CameraInfo", "ENCODINGS", "encode_frame", "decode_frame"]
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["Frame", "FrameError", "CameraInfo", "ENCODINGS", "MAX_FRAME_PIXELS", "encode_frame", "decode_frame"]
 
 ENCODINGS = ("raw", "jpeg", "ros2")
 _MAGIC = b"IBVF"
@@ -114,23 +121,32 @@ def decode_frame(payload: bytes, encoding: str = "raw") -> Frame:
         magic, version, kind, w, h, stamp, seq = _HEADER.unpack_from(payload)
         if magic != _MAGIC or version != 1:
             raise FrameError(f"bad frame header (magic {magic!r}, version {version})")
+        if kind != {"raw": _MONO8, "jpeg": _JPEG}[encoding]:
+            raise FrameError(f"a frame of kind {kind} on a {encoding!r} stream (kind {_MONO8} is raw mono8, {_JPEG} JPEG)")
+        if not 0 < w * h <= MAX_FRAME_PIXELS:
+            raise FrameError(f"frame of {w}x{h} px is outside the pixel budget (1 to {MAX_FRAME_PIXELS})")
         body = memoryview(payload)[_HEADER.size:]
         if kind == _MONO8:
             if len(body) != w * h:
                 raise FrameError(f"mono8 frame {w}x{h} needs {w * h} bytes, got {len(body)}")
             img = np.frombuffer(body, dtype=np.uint8).reshape(h, w)
-        elif kind == _JPEG:
-            img = cv2.imdecode(np.frombuffer(body, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
-            if img is None or img.shape != (h, w):
-                raise FrameError("JPEG data does not decode to the announced size")
         else:
-            raise FrameError(f"unknown frame kind {kind}")
+            if not len(body):
+                raise FrameError("JPEG frame with no JPEG data")
+            try:
+                img = cv2.imdecode(np.frombuffer(body, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+            except cv2.error as exc:  # OpenCV raises for data it cannot even start on
+                raise FrameError(f"JPEG data does not decode: {str(exc).strip().splitlines()[-1][:120]}") from None
+            if img is None or img.shape != (h, w):
+                raise FrameError("JPEG data does not decode to the announced size (or exceeds the pixel budget)")
         return Frame(img, int(stamp), int(seq))
     if encoding == "ros2":
         try:
             msg = _typestore().deserialize_cdr(bytes(payload), "sensor_msgs/msg/Image")
         except Exception as exc:  # rosbags raises several types for malformed CDR
             raise FrameError(f"not a CDR sensor_msgs/msg/Image: {exc}") from exc
+        if not 0 < msg.width * msg.height <= MAX_FRAME_PIXELS:
+            raise FrameError(f"ROS image of {msg.width}x{msg.height} px is outside the pixel budget")
         if msg.encoding != "mono8" or msg.step < msg.width or len(msg.data) != msg.step * msg.height:
             raise FrameError(f"unsupported ROS image: encoding {msg.encoding}, {msg.width}x{msg.height}, step {msg.step}")
         img = np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)[:, : msg.width]

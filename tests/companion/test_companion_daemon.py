@@ -190,3 +190,20 @@ def test_signed_link_both_ways(companion_vs_peers):
         fcu.step()
     assert len(fcu.setpoints()) >= 50, proc.output()  # the FCU link drops unsigned input
     assert fcu.link.mav.signing.goodsig_count > 50 and fcu.link.mav.signing.badsig_count == 0
+
+
+def test_an_imu_rate_beyond_any_gyros_range_is_refused_counted_and_sends_nothing(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
+        fcu.step()
+    assert len(fcu.setpoints()) >= 50, proc.output()
+    for _ in range(20):
+        fcu.step(gyro_frd=(1.5e38, 0.0, 0.0))
+    wild = set(range(fcu.t_us // 1000 - 95, fcu.t_us // 1000 + 1, 5))
+    for _ in range(20):
+        fcu.step()
+    assert [sp for sp in fcu.setpoints() if sp.time_boot_ms in wild] == []
+    assert all(abs(sp.body_roll_rate) < 1e3 for sp in fcu.setpoints())
+    out = proc.output()
+    assert out.count("HIGHRES_IMU out of range") == 1 and proc.popen.poll() is None  # logged once, counted

@@ -56,3 +56,41 @@ def test_camera_info_json_round_trip_and_errors():
     assert CameraInfo.from_json(info.to_json()) == info
     with pytest.raises(FrameError):
         CameraInfo.from_json(b"{not json")
+
+
+def _jpeg_declaring(width: int, height: int) -> bytes:
+    """A small real JPEG whose SOF0 header is patched to declare ``width`` x ``height``."""
+    data = bytearray(encode_frame(Frame(np.full((8, 8), 100, np.uint8), 1, 0), "jpeg"))
+    sof = data.index(b"\xff\xc0")
+    data[sof + 5:sof + 9] = height.to_bytes(2, "big") + width.to_bytes(2, "big")
+    return bytes(data)
+
+
+def test_a_jpeg_declaring_a_huge_image_is_refused_before_it_is_decoded():
+    # the frame header announces 8x8 (within the budget); the JPEG inside claims 30000 x 30000 px
+    with pytest.raises(FrameError, match="does not decode"):
+        decode_frame(_jpeg_declaring(30000, 30000), "jpeg")
+
+
+def test_an_announced_size_beyond_the_pixel_budget_is_refused():
+    raw = bytearray(encode_frame(Frame(np.zeros((4, 4), np.uint8), 1, 0), "raw"))
+    raw[8:16] = (30000).to_bytes(4, "little") + (30000).to_bytes(4, "little")
+    with pytest.raises(FrameError, match="pixel budget"):
+        decode_frame(bytes(raw), "raw")
+
+
+def test_the_encoding_a_frame_claims_must_be_the_streams():
+    jpeg = encode_frame(Frame(np.full((8, 8), 100, np.uint8), 1, 0), "jpeg")
+    with pytest.raises(FrameError, match="on a 'raw' stream"):
+        decode_frame(jpeg, "raw")
+    raw = encode_frame(Frame(np.zeros((8, 8), np.uint8), 1, 0), "raw")
+    with pytest.raises(FrameError, match="on a 'jpeg' stream"):
+        decode_frame(raw, "jpeg")
+
+
+def test_an_empty_or_garbage_jpeg_body_is_a_frame_error_not_an_opencv_exception():
+    header = encode_frame(Frame(np.full((8, 8), 100, np.uint8), 1, 0), "jpeg")[:32]
+    with pytest.raises(FrameError, match="no JPEG data"):
+        decode_frame(header, "jpeg")
+    with pytest.raises(FrameError):
+        decode_frame(header + b"\xff\xd8garbage", "jpeg")
