@@ -11,9 +11,8 @@ and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
   :class:`Attitude` (FLU -> ENU); HIGHRES_IMU (FRD) -> :class:`ImuSample`
   (FLU); CAMERA_TRIGGER -> :class:`FrameAnnounced`; COMMAND_ACK of our
   requests -> :class:`CommandAck`; garbage, bad signatures, non-unit or
-  non-finite attitudes, IMU values beyond any sensor's range -> :class:`BadInput`. Only
-  messages from the target
-  system and component count.
+  non-finite attitudes, IMU values beyond any sensor's range ->
+  :class:`BadInput`. Only messages from the target system and component count.
 * out: :class:`~companion.setpoints.RateCommand` -> SET_ATTITUDE_TARGET
   (type mask 128: body rates FRD + thrust, or 0 with the measured attitude
   under ``rates_with_attitude``; ``time_boot_ms`` = the IMU sample's time, mod 2^32
