@@ -10,6 +10,7 @@ booleans, quoted strings) and taken as plain strings otherwise.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -104,8 +105,12 @@ class CameraConfig:
     def __post_init__(self) -> None:
         if self.source not in ("config", "topic"):
             raise ValueError("source must be config or topic")
-
-
+        if not all(math.isfinite(v) and v > 0 for v in (self.fx_px, self.fy_px)):
+            raise ValueError("fx_px and fy_px must be finite and > 0")
+        if self.width_px < 1 or self.height_px < 1:
+            raise ValueError("width_px and height_px must be >= 1")
+        if not all(map(math.isfinite, (self.cx_px, self.cy_px, *self.distortion, *self.offset_flu_m))):
+            raise ValueError("cx_px, cy_px, distortion and offset_flu_m must be finite")
 
 
 @dataclass(frozen=True)
@@ -117,13 +122,11 @@ class TargetConfig:
     a_star: float = 0.5686
     file: str = ""
 
-
-
-
-
-
-
-
+    def __post_init__(self) -> None:
+        if len(self.s_star) != 4 or not all(map(math.isfinite, self.s_star)) or not self.s_star[2] > 0:
+            raise ValueError("s_star must be 4 finite values with a_n (the third) > 0")
+        if not all(math.isfinite(v) and v > 0 for v in (self.z_star_m, self.a_star)):
+            raise ValueError("z_star_m and a_star must be finite and > 0")
 
 
 @dataclass(frozen=True)

@@ -328,9 +328,16 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("run", help="run the daemon (default)")
     t = sub.add_parser("teach", help="record the desired features s* from the current view")
     t.add_argument("--out", required=True, help="file to write ([target] table)")
-    t.add_argument("--frames", type=int, default=10)
+    t.add_argument("--frames", type=_positive_int, default=10, help="frames to average (>= 1)")
     t.add_argument("--timeout", type=float, default=15.0)
     return parser
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def _overrides(args) -> dict[str, dict]:

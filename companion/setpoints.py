@@ -14,6 +14,7 @@ pitch, yaw torque / ``torque_max_nm`` (FRD) and thrust, each in [-1, 1] / [0, 1]
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -42,8 +43,9 @@ class OutputConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("rates", "torque"):
             raise ValueError("mode must be rates or torque")
-        if not self.thrust_max_n > 0 or min(self.torque_max_nm) <= 0 or min(self.rate_gain_nm_s) <= 0:
-            raise ValueError("thrust_max_n, torque_max_nm and rate_gain_nm_s must be > 0")
+        values = (self.thrust_max_n, *self.torque_max_nm, *self.rate_gain_nm_s)
+        if not all(math.isfinite(v) and v > 0 for v in values):
+            raise ValueError("thrust_max_n, torque_max_nm and rate_gain_nm_s must be finite and > 0")
 
 
 @dataclass(frozen=True)
