@@ -44,7 +44,12 @@ class MavlinkConfig:
     ``autopilot``: ``auto`` (from the FCU heartbeat's autopilot field), ``px4`` or ``ardupilot``
     (:mod:`companion.flight_stack`); ``stream_interval_us``: SET_MESSAGE_INTERVAL asked for
     HIGHRES_IMU and ATTITUDE_QUATERNION (on the first heartbeat, after an FCU restart and while the
-    IMU stream is silent): -1 the stack's default (ArduPilot 4000 us, PX4 nothing), 0 nothing."""
+    IMU stream is silent): -1 the stack's default (ArduPilot 4000 us, PX4 nothing), 0 nothing.
+
+    Signing (:mod:`companion.signing`): ``signing_key_file`` (64 hex digits or a passphrase);
+    ``signing_state_file`` where the replay guard persists ("" the default,
+    ``~/.local/state/ibvs-sitl/signing-companion-HASH.json``); ``signing_unsigned`` message names
+    accepted unsigned on the signed link (none by default)."""
 
     url: str = "udpin:0.0.0.0:14540"
     system_id: int = 1
@@ -52,6 +57,8 @@ class MavlinkConfig:
     target_system: int = 1
     target_component: int = 1
     signing_key_file: str = ""
+    signing_state_file: str = ""
+    signing_unsigned: tuple[str, ...] = ()
     autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     stream_interval_us: int = -1
 
@@ -65,7 +72,8 @@ class MavlinkConfig:
 
 @dataclass(frozen=True)
 class ZenohConfig:
-    """Zenoh session (scouting off) and the camera keys; ``encoding`` raw | jpeg | ros2."""
+    """Zenoh session (scouting off) and the camera keys; ``encoding`` raw | jpeg | ros2;
+    ``config_file`` a Zenoh JSON5 config read first (TLS/mTLS, access control; see docs/security.md)."""
 
     mode: Literal["peer", "client", "router"] = "peer"
     listen: tuple[str, ...] = ()
@@ -74,6 +82,7 @@ class ZenohConfig:
     encoding: Literal["raw", "jpeg", "ros2"] = "raw"
     image_key: str = ""
     info_key: str = ""
+    config_file: str = ""
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:

@@ -42,7 +42,8 @@ from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnn
 from companion.health import StatusFile
 from companion.image_wire import CameraInfo, FrameError, decode_frame
 from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
-from companion.mavlink_io import Tlog, load_signing_key
+from companion.mavlink_io import Tlog
+from companion.signing import signing_of
 from companion.teach import teach
 from companion.tomlconfig import ConfigError
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
@@ -157,6 +158,8 @@ class Companion:
     # ---- flight controller events (no I/O of their own: the link is passed in) ---------------
     def handle(self, link: FcuLink, event, now_wall_s: float) -> None:
         """React to one event from the flight controller."""
+        if not isinstance(event, BadInput):
+            self.step.supervisor.on_fcu_input(now_wall_s)
         if isinstance(event, ImuSample):
             self._last_imu_wall_s = now_wall_s
             self._control(link, event)
@@ -168,7 +171,7 @@ class Companion:
                 log_event(log, "flight_stack", name=event.stack)
             if self._streams_asked_s is None:
                 self._ask_streams(link, now_wall_s, "first heartbeat")
-            self.step.supervisor.on_fcu_heartbeat(now_wall_s, event.offboard, event.armed)
+            self.step.supervisor.on_fcu_heartbeat(now_wall_s, event.offboard, event.armed, self.step.fc_time_s)
         elif isinstance(event, FrameAnnounced):
             self.announced_stamp_us = event.time_us
         elif isinstance(event, CommandAck):
@@ -220,7 +223,7 @@ class Companion:
         silent for ``fcu_timeout_s``, reopening the link then and every ``fcu_timeout_s`` after (a
         restarted FCU may sit behind a new address: a host name is resolved again)."""
         sup = self.step.supervisor
-        sup.check_fcu(now_wall_s)
+        sup.check_fcu(now_wall_s, self.step.fc_time_s)
         self._report_transitions(link, sup.drain_transitions())
         heard = sup.last_heartbeat_wall_s is not None and now_wall_s - sup.last_heartbeat_wall_s < self.config.failsafe.fcu_timeout_s
         imu_silent = self._last_imu_wall_s is None or now_wall_s - self._last_imu_wall_s > _IMU_SILENT_S
@@ -271,7 +274,7 @@ class Companion:
         """Open Zenoh and the FCU link (``tlog_path``: log it), serve until stopped; the exit code."""
         c = self.config
         try:
-            session = open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect)
+            session = open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect, c.zenoh.config_file)
         except Exception as exc:
             log_event(log, "endpoint_error", logging.ERROR, what="zenoh", reason=str(exc))
             return 3
@@ -358,8 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(level_of(args), args.log_file)
     try:
         config = load_companion_config(args.config, overrides=_overrides(args))
-        if config.mavlink.signing_key_file:
-            load_signing_key(config.mavlink.signing_key_file)
+        m = config.mavlink
+        signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "companion")  # a bad key or state: exit 2
     except (ConfigError, ValueError) as exc:
         log_event(log, "config_error", logging.ERROR, reason=str(exc))
         return 2

@@ -42,8 +42,9 @@ from companion.config import MavlinkConfig
 from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
 from companion.frames import frd_to_flu, quat_ned_frd_to_enu_flu
-from companion.mavlink_io import Tlog, load_signing_key, mavutil, open_link
+from companion.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
+from companion.signing import signing_of
 
 __all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
 
@@ -124,11 +125,11 @@ class MavlinkFcuLink:
         self.tlog = tlog
         self.stack: FlightStack = STACKS.get(config.autopilot, PX4)
         self.stack_known = config.autopilot != "auto"
-        self._key = load_signing_key(config.signing_key_file) if config.signing_key_file else None
+        self.signing = signing_of(config.signing_key_file, config.signing_state_file, config.signing_unsigned, "companion")
         self.link = self._open()
 
     def _open(self):
-        link = open_link(self.config.url, self.config.system_id, self.config.component_id, self._key)
+        link = open_link(self.config.url, self.config.system_id, self.config.component_id, self.signing)
         if self.tlog is not None:
             self.tlog.attach(link)
         return link
@@ -204,7 +205,7 @@ class MavlinkFcuLink:
     def _event(self, msg) -> FcuEvent | None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            return BadInput(getattr(msg, "reason", "bad data"))
+            return BadInput(bad_data_reason(str(getattr(msg, "reason", ""))))
         c = self.config
         if msg.get_srcSystem() != c.target_system or msg.get_srcComponent() != c.target_component:
             return None
@@ -233,5 +234,7 @@ class MavlinkFcuLink:
 
     def close(self) -> None:
         self.link.close()
+        if self.signing is not None:
+            self.signing.save()
         if self.tlog is not None:
             self.tlog.close()

@@ -11,6 +11,7 @@ hashed with SHA-256 as MAVProxy's ``signing setup`` does.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import socket
@@ -23,7 +24,7 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog"]
+__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason"]
 
 MAVLINK_DIALECT = "common"
 
@@ -33,6 +34,9 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 _UDP_BUFFER_BYTES = 4 << 20
+MAX_UDP_PEERS = 8
+"""Senders a listening UDP link answers at once (ground stations, companions, MAVProxy ...)."""
+UDP_PEER_EXPIRY_S = 10.0
 
 
 def load_signing_key(path: str | Path) -> bytes:
@@ -48,9 +52,10 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode()).digest()
 
 
-def open_link(url: str, source_system: int, source_component: int, signing_key: bytes | None = None):
-    """A pymavlink ``mavfile`` for ``url``; with a key, outgoing messages are signed and unsigned
-    or wrongly signed incoming ones are rejected (they surface as BAD_DATA "Invalid signature")."""
+def open_link(url: str, source_system: int, source_component: int, signing=None):
+    """A pymavlink ``mavfile`` for ``url``; with a :class:`companion.signing.Signing`, outgoing
+    messages are signed and unsigned or wrongly signed incoming ones are refused (they surface as
+    BAD_DATA "REASON: signature refused")."""
     link = mavutil.mavlink_connection(
         url, source_system=source_system, source_component=source_component, dialect=MAVLINK_DIALECT, autoreconnect=True
     )
@@ -59,9 +64,80 @@ def open_link(url: str, source_system: int, source_component: int, signing_key: 
         # 1 kHz telemetry arrives in bursts: the default ~200 kB buffer drops datagrams behind a busy reader
         link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_BUFFER_BYTES)
         link.port.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _UDP_BUFFER_BYTES)
-    if signing_key is not None:
-        link.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+        if getattr(link, "udp_server", False):
+            UdpPeers(link).install()
+    if signing is not None:
+        signing.attach(link)
     return link
+
+
+_BAD_DATA_KINDS = (("signature refused", None), ("invalid signature", "bad signature"), ("crc", "bad CRC"),
+                   ("prefix", "bad prefix"), ("length", "bad length"), ("incompat_flags", "bad incompat flags"),
+                   ("unpack", "unpackable packet"), ("instantiate", "unpackable packet"), ("unknown", "unknown message"))
+
+
+def bad_data_reason(text: str) -> str:
+    """pymavlink's BAD_DATA reason as ``KIND: detail``, KIND from a small fixed set (``bad CRC``,
+    ``bad signature``, ...; the signing refusals keep theirs), so counting by kind stays bounded
+    whatever the detail (pymavlink puts message ids and CRC values in it)."""
+    lowered = text.lower()
+    for needle, kind in _BAD_DATA_KINDS:
+        if needle in lowered:
+            return text if kind is None else f"{kind}: {text}"
+    return f"bad data: {text}"
+
+
+class UdpPeers:
+    """Who a listening (``udpin``) link answers: at most :data:`MAX_UDP_PEERS` senders, each
+    admitted only by a MAVLink packet that parsed (and, on a signed link, verified), forgotten
+    after :data:`UDP_PEER_EXPIRY_S` of silence when the table is full.
+
+    pymavlink's own ``udpin`` adds every datagram's sender to its reply list for good and sends
+    every packet to all of them: a thousand one-byte datagrams from as many ports made each
+    outgoing packet a thousand ``sendto`` calls. Here an unknown sender costs one parse and no
+    state; a full table refuses newcomers (:attr:`refused` counts them)."""
+
+    def __init__(self, link):
+        self.link = link
+        self.sender = None
+        self.refused = 0
+
+    def install(self) -> None:
+        link = self.link
+        self._post_message = link.post_message
+        link.recv = self.recv
+        link.post_message = self.post_message
+        link.peers = self
+
+    def recv(self, n=None) -> bytes:
+        try:
+            data, self.sender = self.link.port.recvfrom(65535)
+        except BlockingIOError:
+            return b""
+        except OSError as exc:
+            if exc.errno in (errno.EAGAIN, errno.ECONNREFUSED):
+                return b""
+            raise
+        return data
+
+    def post_message(self, msg) -> None:
+        if msg.get_type() != "BAD_DATA" and self.sender is not None:
+            self.admit(self.sender, time.monotonic())
+        self._post_message(msg)
+
+    def admit(self, sender, now: float) -> bool:
+        """Note that ``sender`` spoke MAVLink at ``now`` (monotonic s); False if the table is full."""
+        clients, alive = self.link.clients, self.link.clients_last_alive
+        if sender not in clients and len(clients) >= MAX_UDP_PEERS:
+            for stale in [a for a in clients if now - alive[a] > UDP_PEER_EXPIRY_S]:
+                clients.discard(stale)
+                alive.pop(stale, None)
+        if sender not in clients and len(clients) >= MAX_UDP_PEERS:
+            self.refused += 1
+            return False
+        clients.add(sender)
+        alive[sender] = now
+        return True
 
 
 class Tlog:

@@ -98,12 +98,14 @@ class Ground:
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    """Zenoh session: key namespace, mode (peer/client/router), endpoints. Scouting is always off."""
+    """Zenoh session: key namespace, mode (peer/client/router), endpoints, and a Zenoh JSON5
+    ``config_file`` read first (TLS/mTLS, access control; see docs/security.md). Scouting is always off."""
 
     namespace: str = "ibvs"
     mode: Literal["peer", "client", "router"] = "peer"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
+    config_file: str = ""
 
 
 @dataclass(frozen=True)
@@ -117,11 +119,15 @@ class MavlinkSettings:
     link sends to UDP 14540 (MAVSDK's and MAVROS's ``udpin://:14540``, and ibvs-companion's
     default), the ground-station link to UDP 14550 (QGroundControl's auto-connect). Messages are
     routed between links as a flight controller routes them (see :mod:`sitl_plant.mavlink_server`).
+    Signing as the companion's (:class:`companion.config.MavlinkConfig`): one key and one replay
+    guard for all links; the default state file is ``~/.local/state/ibvs-sitl/signing-plant-HASH.json``.
     """
 
     urls: tuple[str, ...] = ("udpout:127.0.0.1:14540",)
     gcs_urls: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
     signing_key_file: str = ""
+    signing_state_file: str = ""
+    signing_unsigned: tuple[str, ...] = ()
     autopilot: Literal["px4", "ardupilot"] = "px4"
 
     def __post_init__(self) -> None:

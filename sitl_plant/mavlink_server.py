@@ -57,7 +57,8 @@ import numpy as np
 
 from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
 from companion.logs import OnceLog, log_event, reason_key
-from companion.mavlink_io import mavutil, open_link, px4_custom_mode
+from companion.mavlink_io import bad_data_reason, mavutil, open_link, px4_custom_mode
+from companion.signing import Signing
 from sitl_plant.config import Telemetry
 from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.gps import enu_to_geodetic
@@ -141,12 +142,12 @@ class Link:
     seen: set = field(default_factory=set)
 
     @classmethod
-    def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing_key: bytes | None,
+    def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing: Signing | None,
              streams_unasked: bool = True) -> "Link":
         """``streams_unasked`` False: only HEARTBEAT until a client asks (ArduPilot's way)."""
         every = {name: _steps(getattr(rates, f"{group}_rate_hz"), step_s) if streams_unasked or name == "HEARTBEAT" else 0
                  for name, group in STREAMS}
-        return cls(open_link(url, *_SELF, signing_key), role, every)
+        return cls(open_link(url, *_SELF, signing), role, every)
 
     def defaults(self, rates: Telemetry, step_s: float, name: str) -> int:
         group = dict(STREAMS)[name]
@@ -160,16 +161,17 @@ def _steps(rate_hz: float, step_s: float) -> int:
 class MavlinkServer:
     """Owns the links; ``poll`` handles and routes what arrived, ``send_step`` the telemetry of a step."""
 
-    def __init__(self, urls: tuple[str, ...], plant: Plant, signing_key: bytes | None = None, gcs_urls: tuple[str, ...] = ()):
+    def __init__(self, urls: tuple[str, ...], plant: Plant, signing: Signing | None = None, gcs_urls: tuple[str, ...] = ()):
         if not urls and not gcs_urls:
             raise ValueError("at least one --mavlink URL is needed")
         self.plant = plant
         c = plant.config
         self.ardupilot = c.mavlink.autopilot == "ardupilot"
+        self.signing = signing
         self._rates = {"onboard": c.telemetry, "gcs": c.gcs_telemetry}
         unasked = not self.ardupilot
-        self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing_key, unasked) for u in urls]
-        self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing_key, unasked) for u in gcs_urls]
+        self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing, unasked) for u in urls]
+        self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing, unasked) for u in gcs_urls]
         self.imu_sent = False  # whether the last send_step sent HIGHRES_IMU on an onboard link
         self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
@@ -179,6 +181,8 @@ class MavlinkServer:
     def close(self) -> None:
         for link in self.links:
             link.conn.close()
+        if self.signing is not None:
+            self.signing.save()
 
     def fds(self) -> list[int]:
         return [link.conn.fd for link in self.links if getattr(link.conn, "fd", None) is not None]
@@ -330,8 +334,7 @@ class MavlinkServer:
     def _handle(self, link, msg) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
-            reason = getattr(msg, "reason", "bad data")
-            self._reject("bad signature" if "signature" in reason.lower() else "bad data")
+            self._reject(bad_data_reason(str(getattr(msg, "reason", ""))))
             return
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
@@ -367,7 +370,7 @@ class MavlinkServer:
 
     def _on_set_actuator_control_target(self, link, msg) -> None:
         if msg.group_mlx != 0:
-            self._reject(f"actuator control group {msg.group_mlx} unsupported")
+            self._reject(f"actuator control group unsupported: {msg.group_mlx} (only 0)")
             return
         controls = np.array(msg.controls[:4], dtype=float)
         if not np.all(np.isfinite(controls)):

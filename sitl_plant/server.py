@@ -46,7 +46,7 @@ from companion import __version__, topics
 from companion.health import StatusFile
 from companion.logs import add_verbosity_flags, configure_logging, level_of, log_event
 from companion.image_wire import CameraInfo, encode_frame
-from companion.mavlink_io import load_signing_key
+from companion.signing import signing_of
 from companion.tomlconfig import ConfigError
 from companion.zenoh_session import open_session
 from sitl_plant.config import PlantConfig, load_plant_config, with_autopilot_rules
@@ -202,12 +202,13 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
     def report() -> None:
         status.update(sim_time_s=round(plant.time_s, 3), armed=plant.fc.armed, mode=plant.fc.mode.value)
 
-    signing_key = load_signing_key(config.mavlink.signing_key_file) if config.mavlink.signing_key_file else None
+    m = config.mavlink
+    signing = signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")
     truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
     with ExitStack() as stack:
         try:
-            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect))
-            server = MavlinkServer(config.mavlink.urls, plant, signing_key, config.mavlink.gcs_urls)
+            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
+            server = MavlinkServer(config.mavlink.urls, plant, signing, config.mavlink.gcs_urls)
         except Exception as exc:  # zenoh and sockets raise many types for a busy port
             log.error("cannot open endpoints: %s", exc)
             return 3
@@ -313,8 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging(level_of(args), args.log_file)
     try:
         config = _apply_flags(load_plant_config(args.config, args.case), args)
-        if config.mavlink.signing_key_file:
-            load_signing_key(config.mavlink.signing_key_file)
+        m = config.mavlink
+        signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")  # a bad key or state: exit 2
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2

@@ -13,3 +13,12 @@ CASES = ROOT / "configs" / "cases"
 @pytest.fixture(scope="session")
 def case1():
     return load_case(CASES / "case1.toml")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _state_home(tmp_path_factory):
+    """Signing state (and anything else kept under ``$XDG_STATE_HOME``) goes to a temporary
+    folder, for this process and every child, never to the user's home."""
+    import os
+
+    os.environ["XDG_STATE_HOME"] = str(tmp_path_factory.mktemp("state"))

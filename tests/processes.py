@@ -58,9 +58,18 @@ def wait_for(link, kind: str, timeout_s: float = 10.0, condition=lambda m: True)
     raise AssertionError(f"no {kind} within {timeout_s} s")
 
 
-def gcs_link(port: int, system: int = 255, component: int = 190, signing_key: bytes | None = None):
+def pymavlink_peer(url: str, system: int, component: int, signing_key: bytes | None = None, link_id: int = 0):
+    """A pymavlink link; with a key it signs and checks with pymavlink's own signing (a peer that
+    shares none of :mod:`companion.signing`), unsigned input refused."""
+    link = open_link(url, system, component)
+    if signing_key is not None:
+        link.setup_signing(signing_key, sign_outgoing=True, link_id=link_id)
+    return link
+
+
+def gcs_link(port: int, system: int = 255, component: int = 190, signing_key: bytes | None = None, link_id: int = 0):
     """A pymavlink peer of a plant that listens (udpin) on ``port``; call :func:`hello` to be heard."""
-    return open_link(f"udpout:127.0.0.1:{port}", system, component, signing_key)
+    return pymavlink_peer(f"udpout:127.0.0.1:{port}", system, component, signing_key, link_id)
 
 
 def hello(link, timeout_s: float = 15.0):
@@ -72,3 +81,31 @@ def hello(link, timeout_s: float = 15.0):
         if msg is not None and msg.get_srcSystem() == 1:
             return msg
     raise AssertionError(f"no HEARTBEAT from the plant within {timeout_s} s")
+
+
+def forged_signed_packet(system: int, component: int, link_id: int = 0) -> bytes:
+    """A HEARTBEAT as from ``system``/``component`` with the signed flag, a valid CRC, a garbage
+    signature (a random key) and the largest timestamp, 2^48-1: the packet that locked
+    pymavlink's own signature check."""
+    import os
+
+    from companion.mavlink_io import mavutil
+
+    class Wire:
+        data = b""
+
+        def write(self, data):
+            self.data += data
+
+    encoder = mavutil.mavlink.MAVLink(Wire(), srcSystem=system, srcComponent=component)
+    encoder.signing.secret_key, encoder.signing.sign_outgoing = os.urandom(32), True
+    encoder.signing.link_id, encoder.signing.timestamp = link_id, (1 << 48) - 1
+    encoder.heartbeat_send(6, 8, 0, 0, 0)
+    return encoder.file.data
+
+
+def captured_packets(link) -> list[bytes]:
+    """Every packet ``link`` sends from now on, as bytes on the wire (signature included)."""
+    packets: list[bytes] = []
+    link.mav.set_send_callback(lambda msg: packets.append(bytes(msg.get_msgbuf())))
+    return packets

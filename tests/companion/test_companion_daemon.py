@@ -18,7 +18,7 @@ from companion.frames import quat_enu_flu_to_ned_frd
 from companion.mavlink_io import load_signing_key, mavutil, open_link
 from companion.zenoh_session import open_session
 from sitl_plant.render import Renderer
-from tests.processes import free_port, free_tcp_port, running
+from tests.processes import forged_signed_packet, free_port, free_tcp_port, pymavlink_peer, running
 
 pytestmark = pytest.mark.process
 
@@ -50,7 +50,7 @@ class Fcu:
     """A minimal flight controller on MAVLink: heartbeats, attitude and IMU at 200 Hz, acks everything."""
 
     def __init__(self, port, signing_key=None):
-        self.link = open_link(f"udpin:127.0.0.1:{port}", 1, 1, signing_key)
+        self.link = pymavlink_peer(f"udpin:127.0.0.1:{port}", 1, 1, signing_key)
         self.t_us = 0
         self.received = []
 
@@ -190,6 +190,13 @@ def test_signed_link_both_ways(companion_vs_peers):
         fcu.step()
     assert len(fcu.setpoints()) >= 50, proc.output()  # the FCU link drops unsigned input
     assert fcu.link.mav.signing.goodsig_count > 50 and fcu.link.mav.signing.badsig_count == 0
+    fcu.link.write(forged_signed_packet(1, 1))  # as from the FCU's own stream, timestamp 2^48-1
+    before = len(fcu.setpoints())
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and len(fcu.setpoints()) < before + 50:
+        fcu.step()
+    assert len(fcu.setpoints()) >= before + 50, proc.output()  # the companion still hears its FCU
+    assert "bad_signature" in proc.output()
 
 
 def test_an_imu_rate_beyond_any_gyros_range_is_refused_counted_and_sends_nothing(companion_vs_peers):

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.mavlink_io import mavutil
-from tests.processes import free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
+from tests.processes import captured_packets, forged_signed_packet, free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
 
 pytestmark = pytest.mark.process
 
@@ -228,6 +228,60 @@ def test_signing_rejects_unsigned_and_wrongly_signed(tmp_path):
     assert "bad signature" in proc.output()
 
 
+def _no_ack(link, command, within_s=1.0) -> bool:
+    try:
+        wait_for(link, "COMMAND_ACK", within_s, lambda m: m.command == command)
+    except AssertionError:
+        return True
+    return False
+
+
+def test_one_forged_signed_packet_does_not_lock_the_signed_link(tmp_path):
+    key_file = tmp_path / "key"
+    key_file.write_text("correct horse battery staple")
+    port = free_port()
+    with running(plant_args(port, free_tcp_port(), "--signing-key", str(key_file))) as proc:
+        from companion.mavlink_io import load_signing_key
+
+        good = gcs_link(port, system=250, signing_key=load_signing_key(key_file))
+        hello(good)
+        good.write(forged_signed_packet(250, 190))  # the good peer's own stream, timestamp 2^48-1
+        assert _command(good, 31000).result == mav.MAV_RESULT_UNSUPPORTED  # still answered
+        good.close()
+    assert "bad_signature" in proc.output()
+
+
+def test_a_signed_packet_replayed_on_another_link_or_to_a_restarted_plant_is_refused(tmp_path):
+    from companion.mavlink_io import load_signing_key
+
+    key_file = tmp_path / "key"
+    key_file.write_text("another passphrase")
+    key = load_signing_key(key_file)
+    onboard, ground = free_port(), free_port()
+    args = plant_args(onboard, free_tcp_port(), "--signing-key", str(key_file), "--gcs", f"udpin:127.0.0.1:{ground}")
+    with running(args) as proc:
+        peer = gcs_link(onboard, system=250, signing_key=key)
+        hello(peer)
+        sent = captured_packets(peer)
+        assert _command(peer, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_ACCEPTED  # disarm: harmless
+        disarm = sent[-1]
+        thief = gcs_link(ground, system=251)
+        thief.write(disarm)  # the same bytes on the ground-station link
+        assert _no_ack(peer, mav.MAV_CMD_COMPONENT_ARM_DISARM) and _no_ack(thief, mav.MAV_CMD_COMPONENT_ARM_DISARM)
+        peer.close()
+    assert "replayed" in proc.output()
+    with running(args) as proc:  # the same key, the same (default) state file
+        thief = gcs_link(onboard, system=251)
+        for _ in range(3):
+            thief.write(disarm)
+            time.sleep(0.2)
+        assert _no_ack(thief, mav.MAV_CMD_COMPONENT_ARM_DISARM)
+        peer = gcs_link(onboard, system=250, signing_key=key)  # a genuine new packet is accepted
+        hello(peer)
+        assert _command(peer, 31000).result == mav.MAV_RESULT_UNSUPPORTED
+    assert "replayed" in proc.output()
+
+
 @pytest.mark.parametrize("plant", [("--case", HOVER_CASE)], indirect=True)
 def test_mavlink_frd_ned_telemetry_converts_back_to_the_ground_truth(plant):
     """ATTITUDE_QUATERNION / LOCAL_POSITION_NED through companion.mavlink_frames = the case's start pose."""
@@ -345,3 +399,38 @@ def test_the_arducopter_personality_numbers_modes_as_arducopter_and_streams_only
     # GUIDED_NOGPS is granted without a setpoint stream, as ArduCopter grants it
     assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 20).result == mav.MAV_RESULT_ACCEPTED
     assert wait_for(link, "HEARTBEAT", 3.0, lambda m: m.custom_mode == 20)
+
+
+def _sim_rate(link, seconds: float) -> float:
+    """Sim seconds per wall second over ``seconds``, from HIGHRES_IMU's time_usec."""
+    first = wait_for(link, "HIGHRES_IMU", 3.0)
+    started = time.monotonic()
+    last = first
+    while time.monotonic() < started + seconds:
+        last = link.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.1) or last
+    return (last.time_usec - first.time_usec) * 1e-6 / (time.monotonic() - started)
+
+
+def test_a_thousand_one_byte_datagrams_from_as_many_ports_neither_slow_the_plant_nor_get_answers(plant):
+    import socket
+
+    link, proc = plant
+    port = link.destination_addr[1]
+    junk = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(1000)]
+    try:
+        for s in junk:
+            s.sendto(b"\xfd", ("127.0.0.1", port))
+            s.setblocking(False)
+        link.mav.heartbeat_send(6, 8, 0, 0, 0)
+        assert _sim_rate(link, 2.0) > 0.9  # realtime clock: pymavlink's own udpin made it 0.18
+        answered = 0
+        for s in junk:
+            try:
+                answered += bool(s.recv(300))
+            except BlockingIOError:
+                pass
+        assert answered == 0
+    finally:
+        for s in junk:
+            s.close()
+    assert proc.popen.poll() is None
