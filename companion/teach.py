@@ -49,7 +49,7 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
         if len(views) >= frames:
             done.set()
 
-    with open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect) as session:
+    with open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect, c.zenoh.config_file) as session:
         session.declare_subscriber(c.zenoh.image, on_frame)
         done.wait(timeout_s)
     if len(views) < frames:

@@ -48,7 +48,7 @@ def serve_ardupilot_json(config: PlantConfig, stop, camera_factory, address: str
     truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
     with ExitStack() as stack:
         try:
-            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect))
+            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
             sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
             sock.bind((address, port))
         except Exception as exc:  # zenoh and sockets raise many types for a busy port

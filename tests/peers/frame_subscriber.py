@@ -1,6 +1,6 @@
 """A separate Zenoh process: subscribe to a plant's camera, count frames, detect the landmarks.
 
-usage: frame_subscriber.py CONNECT_ENDPOINT NAMESPACE ENCODING SECONDS
+usage: frame_subscriber.py CONNECT_ENDPOINT NAMESPACE ENCODING SECONDS [ZENOH_CONFIG_FILE]
 Prints one JSON object: wall and sim frame rates, bad frames, camera info, and
 the blob centroids (px) of the last frame.
 """
@@ -18,6 +18,7 @@ from companion.zenoh_session import open_session
 
 def main() -> int:
     endpoint, ns, encoding, seconds = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
+    zenoh_config = sys.argv[5] if len(sys.argv) > 5 else ""
     frames, bad, info = [], [0], {}
     lock = threading.Lock()
 
@@ -33,7 +34,7 @@ def main() -> int:
     def on_info(sample):
         info.update(json.loads(sample.payload.to_bytes()))
 
-    with open_session("peer", connect=[endpoint]) as session:
+    with open_session("peer", connect=[endpoint], config_file=zenoh_config) as session:
         session.declare_subscriber(topics.camera_image(ns), on_image)
         session.declare_subscriber(topics.camera_info(ns), on_info)
         deadline = time.monotonic() + 20.0
