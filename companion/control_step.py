@@ -156,6 +156,11 @@ class ControlStep:
         self._view = _View(s, P, measurement.stamp_ns // 1000, now_us)
         return FrameFeatures(measurement.stamp_ns, s, measurement.points), None
 
+    @property
+    def fc_time_s(self) -> float | None:
+        """The flight controller's clock: the newest IMU stamp (s), None before the first."""
+        return None if self._last_imu_us is None else self._last_imu_us * 1e-6
+
     def _age_s(self, now_us: int) -> float | None:
         if self._view is None:
             return None

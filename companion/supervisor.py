@@ -1,9 +1,12 @@
 """The companion's start-up and failsafe state machine. Pure: times are passed in.
 
 ``fc_time_s`` is the flight controller's clock (the IMU stamps: sim time in
-SITL), so start-up and feature-age rules are deterministic in lockstep;
-``wall_s`` (monotonic) only times the FCU heartbeat, i.e. whether the FCU
-process is alive.
+SITL), so start-up and feature-age rules are deterministic in lockstep.
+Whether the FCU is alive is timed in both clocks, each by what it can tell: its
+heartbeats by its own clock (a heartbeat's FC time is the newest IMU stamp when
+it arrived; a SITL running at a third of real time still heartbeats once per
+sim second), and its link by ``wall_s`` (monotonic): no message at all for
+``fcu_timeout_s`` of wall time is a dead link whatever its clock says.
 
     WAIT_FCU -> WAIT_FEATURES -> STREAMING -(stream_before_offboard_s)-> OFFBOARD_PENDING
       -(a heartbeat in the offboard mode)-> ARM_PENDING -> ACTIVE
@@ -47,7 +50,8 @@ class StartupConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    """Feature age (s) for hold-level and for stop + LAND; FCU heartbeat timeout (s, wall)."""
+    """Feature age (s) for hold-level and for stop + LAND; FCU timeout (s: heartbeats in the FC's
+    clock, the link in wall time)."""
 
     stale_hold_s: float = 0.2
     stale_land_s: float = 2.0
@@ -93,6 +97,8 @@ class Supervisor:
     state: State = State.WAIT_FCU
     transitions: list[tuple[str, str, str]] = field(default_factory=list)
     _last_heartbeat_wall: float | None = None
+    _last_heartbeat_fc: float | None = None
+    _last_input_wall: float | None = None
     _stream_start: float = 0.0
     _last_request: float = -1e9
     _pending: tuple[str, ...] = ()
@@ -113,10 +119,13 @@ class Supervisor:
         return out
 
     # ---- inputs ---------------------------------------------------------------------
-    def on_fcu_heartbeat(self, wall_s: float, offboard: bool | None = None, armed: bool | None = None) -> None:
-        """A heartbeat at ``wall_s``; ``offboard``: whether it shows the offboard mode, ``armed`` its
-        armed flag (None: unknown)."""
+    def on_fcu_heartbeat(self, wall_s: float, offboard: bool | None = None, armed: bool | None = None,
+                         fc_time_s: float | None = None) -> None:
+        """A heartbeat at ``wall_s`` and ``fc_time_s`` (FC clock, None if no IMU stamp yet);
+        ``offboard``: whether it shows the offboard mode, ``armed`` its armed flag (None: unknown)."""
         self._last_heartbeat_wall = wall_s
+        self._last_heartbeat_fc = fc_time_s
+        self.on_fcu_input(wall_s)
         if self.state == State.WAIT_FCU:
             if self._flew:
                 self._go(State.DONE, "FCU back after a flight it may have ended without us: not taking it back "
@@ -142,15 +151,28 @@ class Supervisor:
         """When the FCU was last heard (wall s, monotonic), None if never."""
         return self._last_heartbeat_wall
 
-    def check_fcu(self, wall_s: float) -> None:
+    def on_fcu_input(self, wall_s: float) -> None:
+        """Any message from the FCU arrived at ``wall_s``."""
+        self._last_input_wall = wall_s
+
+    def check_fcu(self, wall_s: float, fc_time_s: float | None = None) -> None:
+        """The FCU is lost when its link is silent for ``fcu_timeout_s`` (wall), or its heartbeats
+        are older than that in its own clock (``fc_time_s``; wall time while it has none)."""
         if self.state in (State.WAIT_FCU, *_STICKY_STATES) or self._last_heartbeat_wall is None:
             return
-        if wall_s - self._last_heartbeat_wall > self.failsafe.fcu_timeout_s:
-            self._go(State.WAIT_FCU, f"FCU heartbeat lost for {self.failsafe.fcu_timeout_s:g} s: stop streaming")
+        timeout = self.failsafe.fcu_timeout_s
+        if wall_s - self._last_input_wall > timeout:
+            self._go(State.WAIT_FCU, f"FCU link silent for {timeout:g} s: stop streaming")
+        elif self._last_heartbeat_fc is not None and fc_time_s is not None:
+            if fc_time_s - self._last_heartbeat_fc > timeout:
+                self._go(State.WAIT_FCU, f"no FCU heartbeat for {timeout:g} s of its clock: stop streaming")
+        elif wall_s - self._last_heartbeat_wall > timeout:
+            self._go(State.WAIT_FCU, f"FCU heartbeat lost for {timeout:g} s: stop streaming")
 
     def on_fcu_restart(self) -> None:
         """The FCU's clock went back: it rebooted, so the start-up sequence begins again (a new flight)."""
         self._flew = False
+        self._last_heartbeat_fc = None
         if self.state not in (State.WAIT_FCU, State.STOPPED):
             self._go(State.WAIT_FEATURES, "FCU restarted")
         self._pending = ()

@@ -63,6 +63,27 @@ def test_stale_or_rejected_features_hold_then_land():
     assert d.output == "none" and d.requests == ("land",) and sup.state == State.LANDING
 
 
+def test_fcu_heartbeats_are_timed_in_the_fcus_clock_and_its_link_in_wall_time():
+    # a SITL at a third of real time: a heartbeat per sim second is one per 3.3 wall s
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0, fc_time_s=0.0)
+    sup.tick(0.0, 0.0, False)
+    for k in range(1, 100):  # IMU samples keep the link alive; heartbeats every 1 s of FC time
+        wall, fc = k * 0.1, k * 0.1 / 3.3
+        sup.on_fcu_input(wall)
+        if k % 33 == 0:
+            sup.on_fcu_heartbeat(wall, fc_time_s=fc)
+        sup.check_fcu(wall, fc)
+    assert sup.state == State.STREAMING  # 9.9 s of wall time, 3 s of FC time, never lost
+    sup.check_fcu(9.9, 3.0 + 3.1)  # the FCU's clock runs on, its heartbeats stopped
+    assert sup.state == State.WAIT_FCU
+    silent = _supervisor()
+    silent.on_fcu_heartbeat(0.0, fc_time_s=0.0)
+    silent.tick(0.0, 0.0, False)
+    silent.check_fcu(3.1, 0.0)  # nothing at all for 3.1 s of wall time, whatever its clock says
+    assert silent.state == State.WAIT_FCU
+
+
 def test_fcu_loss_restart_and_stop():
     sup = _supervisor()
     sup.on_fcu_heartbeat(0.0)
