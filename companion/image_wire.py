@@ -23,6 +23,7 @@ Camera info (``<ns>/camera/info``) is JSON: ``{"width", "height", "fx", "fy",
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 from dataclasses import asdict, dataclass, field
@@ -70,6 +71,17 @@ class CameraInfo:
     cy: float
     distortion_model: str = "plumb_bob"
     d: tuple[float, ...] = field(default=(0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def __post_init__(self) -> None:
+        def number(v) -> bool:
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        if not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v <= 65535 for v in (self.width, self.height)):
+            raise FrameError(f"camera info: width and height must be whole pixels in 1-65535, got {self.width!r} x {self.height!r}")
+        if not (all(map(number, (self.fx, self.fy, self.cx, self.cy))) and self.fx > 0 and self.fy > 0):
+            raise FrameError("camera info: fx, fy must be finite and > 0, cx, cy finite")
+        if self.distortion_model != "plumb_bob" or len(self.d) > 5 or not all(map(number, self.d)):
+            raise FrameError("camera info: distortion must be plumb_bob with at most 5 finite coefficients")
 
     def to_json(self) -> bytes:
         return json.dumps(asdict(self)).encode()

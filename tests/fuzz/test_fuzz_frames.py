@@ -1,0 +1,65 @@
+"""Frame payloads for every encoding, and camera-info records: a frame decodes to a bounded image
+or is a FrameError, and the measurement on any decoded image is points or a counted rejection."""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.image_wire import ENCODINGS, MAX_FRAME_PIXELS, CameraInfo, Frame, FrameError, decode_frame, encode_frame
+from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
+from companion.detection import BlobDetector
+from tests.fuzz.conftest import fuzz
+
+_VALID = {enc: encode_frame(Frame(np.full((24, 32), 40, np.uint8), 123, 7), enc) for enc in ENCODINGS}
+_EXTRACTOR = FeatureExtractor(Intrinsics(200.0, 200.0, 16.0, 12.0), BlobDetector(), 4)
+
+
+@st.composite
+def payload(draw, encoding):
+    valid = bytearray(_VALID[encoding])
+    how = draw(st.sampled_from(["random", "flip", "cut", "header"]))
+    if how == "random":
+        return draw(st.binary(max_size=4096))
+    if how == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(valid) - 1))
+            valid[i] = draw(st.integers(0, 255))
+        return bytes(valid)
+    if how == "cut":
+        return bytes(valid[: draw(st.integers(0, len(valid)))])
+    start = draw(st.integers(0, min(48, len(valid) - 8)))  # hostile sizes and counts where headers sit
+    valid[start:start + 8] = draw(st.sampled_from([b"\xff" * 8, b"\x00" * 8, (30000).to_bytes(4, "little") * 2,
+                                                   draw(st.binary(min_size=8, max_size=8))]))
+    return bytes(valid)
+
+
+@pytest.mark.parametrize("encoding", ENCODINGS)
+def test_any_payload_is_a_bounded_frame_or_a_frame_error(encoding):
+    @fuzz
+    @given(data=payload(encoding))
+    def check(data):
+        try:
+            frame = decode_frame(data, encoding)
+        except FrameError as exc:
+            assert str(exc)
+            return
+        assert frame.image.dtype == np.uint8 and frame.image.ndim == 2 and frame.image.size <= MAX_FRAME_PIXELS
+        result = _EXTRACTOR.measure(frame.image, frame.stamp_ns)
+        assert isinstance(result, (PointMeasurement, Rejected))
+
+    check()
+
+
+@fuzz
+@given(record=st.dictionaries(st.sampled_from(["width", "height", "fx", "fy", "cx", "cy", "distortion_model", "d", "x"]),
+                              st.one_of(st.integers(-10, 10**9), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
+                                        st.lists(st.floats(allow_nan=True), max_size=6), st.none())))
+def test_any_camera_info_is_a_valid_record_or_a_frame_error(record):
+    try:
+        info = CameraInfo.from_json(json.dumps(record).encode())
+    except FrameError:
+        return
+    assert info.width > 0 and info.height > 0 and np.isfinite([info.fx, info.fy, info.cx, info.cy]).all()
