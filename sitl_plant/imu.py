@@ -3,6 +3,8 @@
 The accelerometer measures specific force ``R^T (a - g)`` (m/s^2, FLU; level at
 rest: ``(0, 0, +9.81)``); the gyroscope the body rate (rad/s, FLU). Noise is
 white Gaussian with the given standard deviations, plus a constant gyro bias.
+Readings saturate as a MEMS IMU's do: +-2000 deg/s (34.9 rad/s) and +-16 g; a touchdown's
+one-step jolt reads as full scale, not as 40 g.
 """
 
 from __future__ import annotations
@@ -11,7 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ImuNoise", "ImuSample", "Imu"]
+__all__ = ["ImuNoise", "ImuSample", "Imu", "GYRO_FULL_SCALE_RAD_S", "ACCEL_FULL_SCALE_M_S2"]
+
+GYRO_FULL_SCALE_RAD_S = 2000.0 * np.pi / 180.0
+ACCEL_FULL_SCALE_M_S2 = 16 * 9.80665
 
 
 @dataclass(frozen=True)
@@ -46,4 +51,5 @@ class Imu:
             gyro = gyro + self._rng.normal(0.0, n.gyro_rad_s, 3)
         if n.accel_m_s2 > 0:
             accel = accel + self._rng.normal(0.0, n.accel_m_s2, 3)
-        return ImuSample(gyro, accel)
+        return ImuSample(np.clip(gyro, -GYRO_FULL_SCALE_RAD_S, GYRO_FULL_SCALE_RAD_S),
+                         np.clip(accel, -ACCEL_FULL_SCALE_M_S2, ACCEL_FULL_SCALE_M_S2))

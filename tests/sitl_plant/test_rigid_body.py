@@ -145,3 +145,14 @@ def test_gravity_direction_matches_rotation_matrix():
 
     q = quat_from_euler(0.3, -0.4, 1.0)
     np.testing.assert_allclose(gravity_direction(q), quat_to_matrix(q).T @ [0, 0, -1.0], atol=1e-15)
+
+
+def test_imu_saturates_at_a_mems_full_scale_as_a_touchdown_jolt_would_read():
+    from companion.fcu_link import ACCEL_RANGE_M_S2, GYRO_RANGE_RAD_S
+    from sitl_plant.imu import ACCEL_FULL_SCALE_M_S2, GYRO_FULL_SCALE_RAD_S, Imu
+
+    jolt = Imu().sample(np.array([50.0, -50.0, 1.0]), np.array([0.0, 0.0, 410.0]))  # 0.41 m/s stopped in 1 ms
+    assert jolt.gyro_rad_s.tolist() == [GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S, 1.0]
+    assert jolt.accel_m_s2[2] == ACCEL_FULL_SCALE_M_S2
+    # and full scale is a reading the companion accepts (its range check refuses only the impossible)
+    assert GYRO_FULL_SCALE_RAD_S < GYRO_RANGE_RAD_S and ACCEL_FULL_SCALE_M_S2 < ACCEL_RANGE_M_S2
