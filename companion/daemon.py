@@ -38,7 +38,7 @@ import numpy as np
 from companion import __version__, topics
 from companion.config import CompanionConfig, load_companion_config
 from companion.control_step import ControlStep, ImuSample, StepResult
-from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, MavlinkFcuLink
+from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, LoopLatency, MavlinkFcuLink
 from companion.health import StatusFile
 from companion.image_wire import CameraInfo, FrameError, decode_frame
 from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
@@ -56,6 +56,7 @@ _HEARTBEAT_PERIOD_S = 1.0
 _IMU_SILENT_S = 1.0
 _REPORT_PERIOD_S = 5.0
 _RECEIVE_WAIT_S = 0.01
+_TIMESYNC_PERIOD_S = 0.5
 
 
 class FeatureStore:
@@ -115,6 +116,8 @@ class Companion:
         self._last_reopen_s = -1e9
         self._last_imu_wall_s: float | None = None
         self._streams_asked_s: float | None = None
+        self._timesync_sent_s = -1e9
+        self.loop_latency_s: float | None = None
         self.flight_stack = ""
         self.setpoints_sent = 0
         self.frames_received = 0
@@ -177,6 +180,8 @@ class Companion:
         elif isinstance(event, CommandAck):
             log_event(log, "ack", what=event.request, result=event.result)
             self.step.supervisor.on_ack(event.request, event.accepted, 0.0)
+        elif isinstance(event, LoopLatency):
+            self._on_latency(event.latency_s)
         elif isinstance(event, BadInput):
             self.once(reason_key(event.reason, "bad_fcu_input_"), event.reason)
 
@@ -207,6 +212,19 @@ class Companion:
             link.send_setpoint(time_us, result.command)
             self.setpoints_sent += 1
 
+    def _on_latency(self, latency_s: float) -> None:
+        sup = self.step.supervisor
+        fc_time_s = self.step.fc_time_s
+        if fc_time_s is None:
+            return
+        was_slow = sup.slow_link
+        sup.on_loop_latency(latency_s, fc_time_s)
+        self.loop_latency_s = latency_s
+        if sup.slow_link != was_slow:
+            bound = self.config.failsafe.max_loop_latency_s
+            log_event(log, "loop_latency", logging.WARNING if sup.slow_link else logging.INFO, latency_s=round(latency_s, 4),
+                      bound_s=bound, action="hold, then LAND if it lasts" if sup.slow_link else "resume")
+
     def _ask_streams(self, link: FcuLink, now_wall_s: float, why: str) -> None:
         """SET_MESSAGE_INTERVAL for the streams the control step runs on (where the stack needs it)."""
         self._streams_asked_s = now_wall_s
@@ -224,6 +242,9 @@ class Companion:
         restarted FCU may sit behind a new address: a host name is resolved again)."""
         sup = self.step.supervisor
         sup.check_fcu(now_wall_s, self.step.fc_time_s)
+        if self.step.fc_time_s is not None and now_wall_s - self._timesync_sent_s >= _TIMESYNC_PERIOD_S:
+            self._timesync_sent_s = now_wall_s
+            link.send_timesync(int(round(self.step.fc_time_s * 1e9)))
         self._report_transitions(link, sup.drain_transitions())
         heard = sup.last_heartbeat_wall_s is not None and now_wall_s - sup.last_heartbeat_wall_s < self.config.failsafe.fcu_timeout_s
         imu_silent = self._last_imu_wall_s is None or now_wall_s - self._last_imu_wall_s > _IMU_SILENT_S
@@ -303,7 +324,8 @@ class Companion:
         log_event(log, "status", state=self.step.supervisor.state.value, setpoints_sent=self.setpoints_sent,
                   frames_received=self.frames_received, frames_used=self.store.used, **dict(self.step.counts),
                   **{f"bad_{k}": v for k, v in self.once.counts.items()},
-                  thrust_saturations=m.thrust_saturations, torque_saturations=m.torque_saturations)
+                  thrust_saturations=m.thrust_saturations, torque_saturations=m.torque_saturations,
+                  loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4))
 
 
 # ---- command line ------------------------------------------------------------------------------

@@ -22,7 +22,9 @@ and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
   ``arm``, ``land``, ``heartbeat`` (REQUEST_MESSAGE HEARTBEAT: the mode is
   confirmed from it) and ``streams`` (SET_MESSAGE_INTERVAL of HIGHRES_IMU and
   ATTITUDE_QUATERNION, where the stack needs asking); HEARTBEAT as an onboard
-  controller (type 18, autopilot 8); STATUSTEXT.
+  controller (type 18, autopilot 8); STATUSTEXT; TIMESYNC requests stamped with
+  the newest IMU stamp, whose answers -> :class:`LoopLatency` (the FC's own
+  TIMESYNC requests are answered).
 
 The flight stack is the configured one, or with ``autopilot = "auto"`` the one
 the first heartbeat names (PX4 until then); a request is never sent in
@@ -46,13 +48,15 @@ from companion.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.signing import signing_of
 
-__all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
+__all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "LoopLatency", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
 
 mav = mavutil.mavlink
 GYRO_RANGE_RAD_S = 35.0
 """An IMU rate beyond +-2000 deg/s (a MEMS gyro's widest range) is no measurement: refused."""
 ACCEL_RANGE_M_S2 = 16 * 9.81 * 2
 """+-32 g, twice the widest common accelerometer range."""
+_TIMESYNC_PLAUSIBLE_S = 60.0
+"""A TIMESYNC answer more than this after its request is not an answer to ours (another clock)."""
 _REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: "offboard", mav.MAV_CMD_COMPONENT_ARM_DISARM: "arm", mav.MAV_CMD_NAV_LAND: "land"}
 
 
@@ -90,13 +94,22 @@ class CommandAck:
 
 
 @dataclass(frozen=True)
+class LoopLatency:
+    """One loop-latency measurement (s, FC clock): TIMESYNC answered at FC time ``tc1`` for a
+    request stamped with our newest IMU stamp ``ts1``, so ``tc1 - ts1`` is an IMU sample's trip to
+    us plus our packet's trip back, as a setpoint makes it."""
+
+    latency_s: float
+
+
+@dataclass(frozen=True)
 class BadInput:
     """Something unusable arrived; ``reason`` says what (counted and logged once by the daemon)."""
 
     reason: str
 
 
-FcuEvent = Heartbeat | Attitude | ImuSample | FrameAnnounced | CommandAck | BadInput
+FcuEvent = Heartbeat | Attitude | ImuSample | FrameAnnounced | CommandAck | LoopLatency | BadInput
 
 
 class FcuLink(Protocol):
@@ -109,6 +122,8 @@ class FcuLink(Protocol):
     def send_heartbeat(self) -> None: ...
 
     def send_status(self, text: str) -> None: ...
+
+    def send_timesync(self, fc_time_ns: int) -> None: ...
 
     def receive(self, timeout_s: float) -> list[FcuEvent]: ...
 
@@ -176,6 +191,10 @@ class MavlinkFcuLink:
     def send_status(self, text: str) -> None:
         self.link.mav.statustext_send(mav.MAV_SEVERITY_INFO, text[:50].encode())
 
+    def send_timesync(self, fc_time_ns: int) -> None:
+        """A TIMESYNC request (tc1 = 0) stamped ``ts1`` = our newest IMU stamp (ns, FC clock)."""
+        self.link.mav.timesync_send(0, fc_time_ns)
+
     # ---- in -----------------------------------------------------------------------------
     def receive(self, timeout_s: float) -> list[FcuEvent]:
         """Wait up to ``timeout_s`` for input, then return every event that has arrived."""
@@ -228,6 +247,12 @@ class MavlinkFcuLink:
             return Attitude(quat_ned_frd_to_enu_flu(q))
         if kind == "CAMERA_TRIGGER":
             return FrameAnnounced(int(msg.time_usec))
+        if kind == "TIMESYNC":
+            if msg.tc1 == 0:  # the FC's own request: answered as MAVROS and MAVSDK answer it
+                self.link.mav.timesync_send(time.monotonic_ns(), msg.ts1)
+                return None
+            latency_s = (msg.tc1 - msg.ts1) * 1e-9
+            return LoopLatency(latency_s) if 0.0 <= latency_s < _TIMESYNC_PLAUSIBLE_S else None
         if kind == "COMMAND_ACK" and msg.command in _REQUEST_OF_COMMAND:
             return CommandAck(_REQUEST_OF_COMMAND[msg.command], msg.result == mav.MAV_RESULT_ACCEPTED, int(msg.result))
         return None

@@ -10,7 +10,7 @@ sim second), and its link by ``wall_s`` (monotonic): no message at all for
 
     WAIT_FCU -> WAIT_FEATURES -> STREAMING -(stream_before_offboard_s)-> OFFBOARD_PENDING
       -(a heartbeat in the offboard mode)-> ARM_PENDING -> ACTIVE
-      -(features older than stale_land_s)-> LANDING
+      -(features older than stale_land_s, or the loop latency too high for as long)-> LANDING
     any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
     ACTIVE -(a heartbeat out of the offboard mode, or disarmed)-> DONE
     WAIT_FCU -(the FCU back after a flight, its clock not reset)-> DONE
@@ -27,8 +27,10 @@ an accepted ACK the supervisor asks for a heartbeat (``heartbeat`` request), and
 a heartbeat in another mode after that sends the mode request again.
 
 Output while streaming: ``control`` with fresh features; ``hold`` (level at
-hover thrust: eq. 56 with ``s = s*``) when the last frame was rejected or the
-features are older than ``stale_hold_s``; ``none`` when not streaming.
+hover thrust: eq. 56 with ``s = s*``) when the last frame was rejected, the
+features are older than ``stale_hold_s``, or the newest loop-latency measurement
+is above ``max_loop_latency_s`` (a setpoint that arrives that late steers a vehicle
+that has moved on); ``none`` when not streaming.
 """
 
 from __future__ import annotations
@@ -51,15 +53,19 @@ class StartupConfig:
 @dataclass(frozen=True)
 class FailsafeConfig:
     """Feature age (s) for hold-level and for stop + LAND; FCU timeout (s: heartbeats in the FC's
-    clock, the link in wall time)."""
+    clock, the link in wall time); the loop latency (s, FC clock: an IMU sample's trip to us plus
+    ours back, measured with TIMESYNC) above which we hold, and after ``stale_land_s`` of it land."""
 
     stale_hold_s: float = 0.2
     stale_land_s: float = 2.0
     fcu_timeout_s: float = 3.0
+    max_loop_latency_s: float = 0.04
 
     def __post_init__(self) -> None:
         if not 0 < self.stale_hold_s < self.stale_land_s or not self.fcu_timeout_s > 0:
             raise ValueError("need 0 < stale_hold_s < stale_land_s and fcu_timeout_s > 0")
+        if not self.max_loop_latency_s >= 0:
+            raise ValueError("max_loop_latency_s must be >= 0 (0: no latency failsafe)")
 
 
 class State(Enum):
@@ -104,6 +110,7 @@ class Supervisor:
     _pending: tuple[str, ...] = ()
     _flew: bool = False
     _disagreeing: int = 0
+    _slow_since: float | None = None
 
     def _go(self, state: State, why: str) -> None:
         if state != self.state:
@@ -177,6 +184,19 @@ class Supervisor:
             self._go(State.WAIT_FEATURES, "FCU restarted")
         self._pending = ()
 
+    def on_loop_latency(self, latency_s: float, fc_time_s: float) -> None:
+        """A loop-latency measurement (s, FC clock) made at ``fc_time_s``."""
+        bound = self.failsafe.max_loop_latency_s
+        if bound > 0 and latency_s > bound:
+            self._slow_since = fc_time_s if self._slow_since is None else self._slow_since
+        else:
+            self._slow_since = None
+
+    @property
+    def slow_link(self) -> bool:
+        """The newest loop-latency measurement is above the bound."""
+        return self._slow_since is not None
+
     @property
     def done(self) -> bool:
         """The flight ended without the companion (DONE): it sends nothing until the FCU restarts."""
@@ -200,12 +220,15 @@ class Supervisor:
     def tick(self, fc_time_s: float, feature_age_s: float | None, frame_rejected: bool) -> Decision:
         """Decide this step's output and requests from the feature age (s, FC clock; None = never)."""
         f, s = self.failsafe, self.startup
-        fresh = feature_age_s is not None and feature_age_s <= f.stale_hold_s and not frame_rejected
+        fresh = feature_age_s is not None and feature_age_s <= f.stale_hold_s and not frame_rejected and self._slow_since is None
         if self.state == State.WAIT_FEATURES and fresh:
             self._go(State.STREAMING, "features valid: streaming setpoints")
             self._stream_start = fc_time_s
         if self.state in _STREAMING_STATES and (feature_age_s is None or feature_age_s > f.stale_land_s):
             self._go(State.LANDING, f"features stale for more than {f.stale_land_s:g} s: LAND")
+            self._pending, self._last_request = ("land",), -1e9
+        if self.state in _STREAMING_STATES and self._slow_since is not None and fc_time_s - self._slow_since >= f.stale_land_s:
+            self._go(State.LANDING, f"loop latency above {f.max_loop_latency_s:g} s for {f.stale_land_s:g} s: LAND")
             self._pending, self._last_request = ("land",), -1e9
         requests: tuple[str, ...] = ()
         if self.state == State.STREAMING and fc_time_s - self._stream_start >= s.stream_before_offboard_s:

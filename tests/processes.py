@@ -109,3 +109,60 @@ def captured_packets(link) -> list[bytes]:
     packets: list[bytes] = []
     link.mav.set_send_callback(lambda msg: packets.append(bytes(msg.get_msgbuf())))
     return packets
+
+
+class DelayProxy:
+    """A UDP relay that holds every datagram ``delay_s`` each way: a slow radio link between a
+    client (a udpout that sends to :attr:`port`) and a server on ``target_port``. Used as a context
+    manager; its thread ends on exit."""
+
+    def __init__(self, target_port: int, delay_s: float):
+        import heapq
+        import threading
+
+        self._heapq, self.delay_s = heapq, delay_s
+        self.client_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.client_side.bind(("127.0.0.1", 0))
+        self.server_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.server_side.connect(("127.0.0.1", target_port))
+        self.port = self.client_side.getsockname()[1]
+        self._client = None
+        self._queue: list = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(5.0)
+        self.client_side.close()
+        self.server_side.close()
+
+    def _run(self) -> None:
+        import select
+
+        seq = 0
+        while not self._stop.is_set():
+            timeout = max(0.0, self._queue[0][0] - time.monotonic()) if self._queue else 0.01
+            ready, _, _ = select.select([self.client_side, self.server_side], [], [], min(timeout, 0.01))
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                if sock is self.client_side:
+                    self._client = sender
+                seq += 1
+                self._heapq.heappush(self._queue, (time.monotonic() + self.delay_s, seq, sock is self.client_side, data))
+            while self._queue and self._queue[0][0] <= time.monotonic():
+                _, _, upstream, data = self._heapq.heappop(self._queue)
+                try:
+                    if upstream:
+                        self.server_side.send(data)
+                    elif self._client is not None:
+                        self.client_side.sendto(data, self._client)
+                except OSError:
+                    pass

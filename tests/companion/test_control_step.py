@@ -146,6 +146,9 @@ class MemoryLink:
     def send_status(self, text):
         self.statuses.append(text)
 
+    def send_timesync(self, fc_time_ns):
+        pass
+
     def receive(self, timeout_s):
         return []
 

@@ -70,6 +70,7 @@ events = st.one_of(
     st.tuples(st.just("silence"), st.floats(0.0, 5.0), st.none()),
     st.tuples(st.just("restart"), st.none(), st.none()),
     st.tuples(st.just("stop"), st.none(), st.none()),
+    st.tuples(st.just("latency"), st.sampled_from([0.001, 0.03, 0.05, 0.2]), st.none()),
 )
 
 
@@ -93,11 +94,15 @@ def test_no_arm_after_a_failsafe_without_a_restart_and_nothing_after_done(sequen
                 assert decision.output == "none"
             if sup.state == State.DONE:
                 assert requests == ()
+            if sup.slow_link:  # a late setpoint is never a control one: hold level, or nothing
+                assert decision.output in ("hold", "none")
             if a is not None and a > 2.0 and sup.state == State.LANDING and decision.requests:
                 assert decision.requests == ("land",)
         elif kind == "silence":
             wall += a
             sup.check_fcu(wall)
+        elif kind == "latency":
+            sup.on_loop_latency(a, fc)
         elif kind == "restart":
             sup.on_fcu_restart()
             ended = False
@@ -109,3 +114,25 @@ def test_no_arm_after_a_failsafe_without_a_restart_and_nothing_after_done(sequen
         if ended:
             assert "arm" not in requests and "offboard" not in requests, (sup.state, sequence)
         wall += 0.2
+
+
+def test_a_slow_loop_holds_level_and_lands_after_stale_land_s_of_it_and_a_fast_one_resumes():
+    sup = _supervisor()
+    _fly(sup)
+    sup.on_loop_latency(0.06, 2.0)
+    assert sup.tick(2.0, 0.0, False).output == "hold"
+    sup.on_loop_latency(0.005, 2.5)  # back under the bound: control again
+    assert sup.tick(2.5, 0.0, False).output == "control"
+    sup.on_loop_latency(0.06, 3.0)
+    assert sup.tick(4.9, 0.0, False).output == "hold"
+    d = sup.tick(5.0, 0.0, False)
+    assert sup.state == State.LANDING and d.requests == ("land",)
+
+
+def test_a_link_slow_from_the_start_never_starts_a_flight():
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0)
+    sup.on_loop_latency(0.06, 0.0)
+    for k in range(50):
+        assert sup.tick(k * 0.1, 0.0, False).output == "none"
+    assert sup.state == State.WAIT_FEATURES

@@ -34,6 +34,9 @@ class _Recorder:
     def send_status(self, text):
         pass
 
+    def send_timesync(self, fc_time_ns):
+        pass
+
 
 @pytest.fixture(scope="module")
 def target():

@@ -74,3 +74,31 @@ def test_flight_controller_restart_is_reconnected():
         finally:
             restarted.stop()
     assert "to=WAIT_FCU" in log and log.count("to=ACTIVE") == 2, log[-3000:]
+
+
+def test_a_link_that_turns_slow_in_flight_holds_level_then_lands_instead_of_hanging_off_the_goal():
+    # 30 ms each way between companion and flight controller from 3 s after the release (realtime
+    # clock: a late setpoint steers a vehicle that has moved on): the loop latency, measured with
+    # TIMESYNC in the FC's clock, is above the 40 ms bound, so the companion holds level and after
+    # 2 s requests LAND
+    from tests.processes import DelayProxy
+    from tests.sitl_run import companion_command
+
+    with sitl(plant_extra=("--clock", "realtime"), start_companion=False) as run:
+        with DelayProxy(run.mavlink_port, 0.0) as proxy:
+            companion = Process(companion_command(proxy.port, run.zenoh_port))
+            try:
+                run.companion = companion
+                deadline = time.monotonic() + 60.0
+                while run.truth.release_time_s() is None and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                run.wait_sim_time(run.release_time() + 3.0)
+                proxy.delay_s = 0.030
+                gcs = run.observer()
+                hello(gcs)
+                wait_for(gcs, "HEARTBEAT", 20.0, lambda m: m.get_srcSystem() == 1 and m.custom_mode == AUTO_LAND)
+            finally:
+                companion.stop()
+            log = companion.output()
+    assert 'event=loop_latency' in log and 'action="hold, then LAND if it lasts"' in log, log[-3000:]
+    assert "loop latency above 0.04 s for 2 s: LAND" in log
