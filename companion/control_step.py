@@ -176,7 +176,10 @@ class ControlStep:
             self._view, self._version_seen = None, version
             self._rates.reset()
             self.supervisor.on_fcu_restart()
-        dt = _DEFAULT_DT_S if self._last_imu_us is None or t_us <= self._last_imu_us else (t_us - self._last_imu_us) * 1e-6
+        if self._last_imu_us is None or t_us < self._last_imu_us:
+            dt = _DEFAULT_DT_S
+        else:  # a repeated sample (the same stamp) advances nothing
+            dt = (t_us - self._last_imu_us) * 1e-6
         self._last_imu_us = t_us
         y = self._gravity(imu, attitude_q_enu_flu, dt)
         new_features = problem = None

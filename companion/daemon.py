@@ -117,6 +117,9 @@ class Companion:
         self._last_imu_wall_s: float | None = None
         self._streams_asked_s: float | None = None
         self._timesync_sent_s = -1e9
+        self._answered_us: int | None = None
+        self._answer = None
+        self.repeated_samples = 0
         self.loop_latency_s: float | None = None
         self.flight_stack = ""
         self.setpoints_sent = 0
@@ -187,6 +190,11 @@ class Companion:
 
     def _control(self, link: FcuLink, imu: ImuSample) -> None:
         c = self.config.clock
+        if imu.time_us == self._answered_us and self._answer is not None:
+            # the FC sent this sample again (lockstep: it or our answer was lost): the same answer
+            link.send_setpoint(imu.time_us, self._answer)
+            self.repeated_samples += 1
+            return
         if imu.time_us < self.announced_stamp_us - 1_000_000:
             self.announced_stamp_us = -1  # the FC restarted: its old announcements mean nothing
         if c.lockstep and 0 <= self.announced_stamp_us <= imu.time_us:
@@ -208,6 +216,7 @@ class Companion:
                 log_event(log, "features", logging.DEBUG, stamp_ns=f.stamp_ns, s=",".join(f"{v:.5f}" for v in f.s))
             if self.features_pub is not None:
                 self.features_pub.put(json.dumps({"stamp_ns": f.stamp_ns, "s": f.s.tolist(), "points": f.points.tolist()}).encode())
+        self._answered_us, self._answer = time_us, result.command
         if result.command is not None:
             link.send_setpoint(time_us, result.command)
             self.setpoints_sent += 1
@@ -325,7 +334,8 @@ class Companion:
                   frames_received=self.frames_received, frames_used=self.store.used, **dict(self.step.counts),
                   **{f"bad_{k}": v for k, v in self.once.counts.items()},
                   thrust_saturations=m.thrust_saturations, torque_saturations=m.torque_saturations,
-                  loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4))
+                  loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4),
+                  repeated_imu_samples=self.repeated_samples)
 
 
 # ---- command line ------------------------------------------------------------------------------

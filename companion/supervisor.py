@@ -168,6 +168,8 @@ class Supervisor:
         if self.state in (State.WAIT_FCU, *_STICKY_STATES) or self._last_heartbeat_wall is None:
             return
         timeout = self.failsafe.fcu_timeout_s
+        if self._last_heartbeat_fc is None and fc_time_s is not None:
+            self._last_heartbeat_fc = fc_time_s  # heard before its clock was known: as of the first stamp after it
         if wall_s - self._last_input_wall > timeout:
             self._go(State.WAIT_FCU, f"FCU link silent for {timeout:g} s: stop streaming")
         elif self._last_heartbeat_fc is not None and fc_time_s is not None:

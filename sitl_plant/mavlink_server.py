@@ -286,6 +286,15 @@ class MavlinkServer:
                     self.imu_sent |= name == "HIGHRES_IMU" and link.role == "onboard"
         self.send_statustexts()
 
+    def resend_imu(self) -> None:
+        """The current step's ATTITUDE_QUATERNION and HIGHRES_IMU again, on the onboard links
+        that stream them (lockstep: a lost sample or a lost answer must not stall the run)."""
+        for name in ("ATTITUDE_QUATERNION", "HIGHRES_IMU"):
+            method, args = self._message(name)
+            for link in self.links:
+                if link.role == "onboard" and link.every["HIGHRES_IMU"]:
+                    getattr(link.conn.mav, method)(*args)
+
     # ---- in -------------------------------------------------------------------------
     def poll(self) -> int:
         """Handle (and route) every message waiting on every link; returns how many were read."""

@@ -14,9 +14,11 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      HIGHRES_IMU on an onboard link (the companion answers each IMU sample; at a
      lower IMU rate the steps between advance at once, the setpoint held). Before the first
      setpoint ever, step 0 is repeated every 0.2 s (telemetry and frame), so a
-     companion can start; after that, a wait longer than
-     ``lockstep_timeout_s`` (wall) falls back to real-time pacing until
-     answers resume (logged). A companion that answers every step after it has
+     companion can start; after that, a step unanswered for 10 ms (wall) has its
+     IMU sample (ATTITUDE_QUATERNION, HIGHRES_IMU) sent again, in case it or its
+     answer was lost (the companion answers a repeated sample with the setpoint it
+     already computed for it), and a wait longer than ``lockstep_timeout_s``
+     (wall) falls back to real-time pacing until answers resume (logged). A companion that answers every step after it has
      the frame of that step's CAMERA_TRIGGER makes the run deterministic;
 4. advance the plant one step.
 
@@ -58,6 +60,7 @@ __all__ = ["main", "serve"]
 
 log = logging.getLogger("sitl_plant")
 _FIRST_STEP_REPEAT_S = 0.2
+_LOCKSTEP_RESEND_S = 0.01
 _REALTIME_MAX_LAG_S = 0.5
 
 
@@ -159,6 +162,7 @@ class LockstepPacer:
         self.server, self.step_s, self.timeout_s, self.stop, self.idle = server, step_s, timeout_s, stop, idle
         self.started = False
         self.free_running = False
+        self.resent = 0
 
     def _answered(self, k: int) -> bool:
         return self.server.answered_step is not None and self.server.answered_step >= k
@@ -179,14 +183,23 @@ class LockstepPacer:
             self.server.poll()
             return
         deadline = begin + (self.step_s if self.free_running else self.timeout_s)
+        resend_at = begin + _LOCKSTEP_RESEND_S
         while not self.stop.requested and not self._answered(k):
-            remaining = deadline - time.perf_counter()
+            now = time.perf_counter()
+            remaining = deadline - now
             if remaining <= 0:
                 if not self.free_running:
                     log.warning("lockstep: no setpoint for step %d within %.3f s; real-time pacing until answers resume", k, self.timeout_s)
                     self.free_running = True
                 return
-            _wait(self.server, remaining, self.idle)
+            if now >= resend_at and not self.free_running:
+                self.server.resend_imu()
+                self.resent += 1
+                if self.resent == 1:
+                    log.info("lockstep: step %d unanswered for %.0f ms, its IMU sample sent again (a packet lost?; counted)",
+                             k, _LOCKSTEP_RESEND_S * 1e3)
+                resend_at = now + _LOCKSTEP_RESEND_S
+            _wait(self.server, min(remaining, max(0.0, resend_at - now)), self.idle)
         if self.free_running and self._answered(k):
             log.info("lockstep: answers resumed at step %d", k)
             self.free_running = False

@@ -112,15 +112,17 @@ def captured_packets(link) -> list[bytes]:
 
 
 class DelayProxy:
-    """A UDP relay that holds every datagram ``delay_s`` each way: a slow radio link between a
-    client (a udpout that sends to :attr:`port`) and a server on ``target_port``. Used as a context
-    manager; its thread ends on exit."""
+    """A UDP relay that holds every datagram ``delay_s`` each way and drops a fraction ``loss`` of
+    them (seeded): a slow or lossy radio link between a client (a udpout that sends to
+    :attr:`port`) and a server on ``target_port``. Used as a context manager; its thread ends on exit."""
 
-    def __init__(self, target_port: int, delay_s: float):
+    def __init__(self, target_port: int, delay_s: float, loss: float = 0.0, seed: int = 1):
         import heapq
+        import random
         import threading
 
-        self._heapq, self.delay_s = heapq, delay_s
+        self._heapq, self.delay_s, self.loss, self._random = heapq, delay_s, loss, random.Random(seed)
+        self.dropped = 0
         self.client_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.client_side.bind(("127.0.0.1", 0))
         self.server_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -155,6 +157,9 @@ class DelayProxy:
                     continue
                 if sock is self.client_side:
                     self._client = sender
+                if self.loss and self._random.random() < self.loss:
+                    self.dropped += 1
+                    continue
                 seq += 1
                 self._heapq.heappush(self._queue, (time.monotonic() + self.delay_s, seq, sock is self.client_side, data))
             while self._queue and self._queue[0][0] <= time.monotonic():

@@ -102,3 +102,28 @@ def test_a_link_that_turns_slow_in_flight_holds_level_then_lands_instead_of_hang
             log = companion.output()
     assert 'event=loop_latency' in log and 'action="hold, then LAND if it lasts"' in log, log[-3000:]
     assert "loop latency above 0.04 s for 2 s: LAND" in log
+
+
+def test_lockstep_over_a_link_losing_one_packet_in_a_hundred_flies_case1_to_convergence():
+    # before: every lost IMU sample or setpoint cost the 1 s lockstep timeout (6.8 sim s in 120 s
+    # wall, then real-time pacing); now the plant sends an unanswered step's IMU sample again after
+    # 10 ms and the companion answers a repeated sample with the setpoint it computed for it
+    from tests.processes import DelayProxy
+    from tests.sitl_run import companion_command
+
+    with sitl(start_companion=False) as run:
+        with DelayProxy(run.mavlink_port, 0.0, loss=0.01) as proxy:
+            run.companion = Process(companion_command(proxy.port, run.zenoh_port))
+            try:
+                started = time.monotonic()
+                run.wait_sim_time(19.0, timeout_s=120.0)
+                wall = time.monotonic() - started
+                t, err, yaw_err, _ = errors_after_release(run)
+            finally:
+                run.companion.stop()
+            dropped = proxy.dropped
+    plant_log = run.plant.output()
+    assert dropped > 100, dropped
+    assert "sent again" in plant_log and "real-time pacing" not in plant_log, plant_log[-2000:]
+    assert err[t >= 16.0].max() <= 0.05 and np.abs(yaw_err[t >= 16.0]).max() <= 0.05
+    print(f"1 % loss: {dropped} datagrams dropped, 19 sim s in {wall:.1f} s wall")
