@@ -9,7 +9,10 @@ JSON object on stdout) and writes ``runs/<case>-<mode>-<UTC time>/`` with
 ``telemetry.npz``, ``summary.json``, ``figure.png`` and both processes' logs.
 ``--in-process`` runs the same case in one process without I/O (fast; for
 sweeps). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes a
-reproduction report (``<out>/reproduction.md``). ``ibvs-sitl cases`` lists the
+reproduction report (``<out>/reproduction.md``). ``ibvs-sitl soak [CASE]
+--minutes N`` keeps both processes flying on the real-time clock and samples
+their memory, descriptors, threads and CPU every 10 s (exit 1 if memory is not
+flat within +-5 MB after the first minute). ``ibvs-sitl cases`` lists the
 shipped cases; ``ibvs-sitl init DIR`` copies every shipped config into DIR to
 edit.
 
@@ -124,6 +127,12 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("--router-host", default="recorder", help="this container's host name (default: recorder)")
     rec.add_argument("--status-file", help="liveness file for a container HEALTHCHECK")
     rec.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    soak = sub.add_parser("soak", help="both processes flying for minutes (real-time clock); memory, fds, threads, CPU every 10 s")
+    soak.add_argument("case", nargs="?", default=DEFAULT_CASE, help="a shipped case's name or a case file (default: case1)")
+    soak.add_argument("--minutes", type=float, default=10.0, help="how long (default 10)")
+    soak.add_argument("--junk-hz", type=float, default=0.0, help="also send this many junk datagrams a second to the plant")
+    soak.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
+    soak.add_argument("--out", default="runs", help="folder for the soak folder (default: runs/)")
     sub.add_parser("cases", help="list the shipped cases")
     init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
     init.add_argument("dir", help="folder to create")
@@ -176,6 +185,16 @@ def main(argv: list[str] | None = None) -> int:
                              args.plant_host, args.router_host, args.output_mode, args.realtime)
             print(format_table(summary))
             return 0
+        if args.command == "soak":
+            from ibvs_sitl.soak import soak
+
+            if not (args.minutes > 0 and args.every > 0 and args.junk_hz >= 0):
+                parser.error("--minutes and --every must be > 0, --junk-hz >= 0")
+            result = soak(str(resolve_case(args.case)), args.minutes, Path(args.out), args.junk_hz, args.every)
+            folder = result.pop("folder")
+            print(format_table({k: json.dumps(v) if isinstance(v, dict) else v for k, v in result.items()}))
+            print(f"\nwrote {folder}/")
+            return 0 if result["flat"] else 1
         if args.command == "batch":
             from ibvs_sitl.batch import run_batch
 
