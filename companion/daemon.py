@@ -118,6 +118,7 @@ class Companion:
         self._streams_asked_s: float | None = None
         self._timesync_sent_s = -1e9
         self._answered_us: int | None = None
+        self._given_up_us = -1
         self._answer = None
         self.repeated_samples = 0
         self.loop_latency_s: float | None = None
@@ -197,9 +198,12 @@ class Companion:
             return
         if imu.time_us < self.announced_stamp_us - 1_000_000:
             self.announced_stamp_us = -1  # the FC restarted: its old announcements mean nothing
-        if c.lockstep and 0 <= self.announced_stamp_us <= imu.time_us:
+        if c.lockstep and 0 <= self.announced_stamp_us <= imu.time_us and self.announced_stamp_us != self._given_up_us:
             if not self.store.wait_processed(self.announced_stamp_us * 1000, c.frame_wait_s):
-                self.once("frame_wait_timeout", f"frame of t={self.announced_stamp_us} us not processed in time")
+                # lost on the way (or very late): wait for it once, not at every step until the next frame
+                self._given_up_us = self.announced_stamp_us
+                self.once("frame_wait_timeout", f"frame of t={self.announced_stamp_us} us not processed within "
+                                                f"{c.frame_wait_s:g} s: going on without it")
         result = self.step.step(imu, self.attitude_q, *self.store.snapshot())
         self._act(link, result, imu.time_us)
 

@@ -73,7 +73,10 @@ class CameraPublisher:
         self.jpeg_quality = config.frames.jpeg_quality
         mime = {"raw": "application/octet-stream", "jpeg": "application/octet-stream", "ros2": "application/cdr"}[self.encoding]
         json_encoding = zenoh.Encoding("application/json")
-        self.image = session.declare_publisher(topics.camera_image(ns), encoding=zenoh.Encoding(mime))
+        # lockstep: a frame is never dropped for a busy link (the companion waits for announced
+        # frames); real time: a late frame is worth less than the next, as from a real camera
+        congestion = zenoh.CongestionControl.BLOCK if config.clock.mode == "lockstep" else zenoh.CongestionControl.DROP
+        self.image = session.declare_publisher(topics.camera_image(ns), encoding=zenoh.Encoding(mime), congestion_control=congestion)
         self.info = session.declare_publisher(topics.camera_info(ns), encoding=json_encoding)
         self.truth = session.declare_publisher(topics.truth_pose(ns), encoding=json_encoding)
         self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)

@@ -232,3 +232,22 @@ def test_status_file_says_healthy_while_fresh_and_unhealthy_when_stale(tmp_path,
     later = clock.time() + 10
     monkeypatch.setattr("companion.health.time.time", lambda: later)
     assert health([str(path), "--max-age", "5"]) == 1
+
+
+def test_lockstep_waits_for_an_announced_frame_that_never_comes_once_not_at_every_step(config, goal_points):
+    from companion.fcu_link import FrameAnnounced
+
+    config = dataclasses.replace(config, clock=dataclasses.replace(config.clock, lockstep=True, frame_wait_s=0.05))
+    companion, link = Companion(config), MemoryLink()
+    companion.handle(link, Heartbeat(), 0.0)
+    companion.handle(link, Attitude(LEVEL), 0.0)
+    companion.store.put(PointMeasurement(goal_points, 0))
+    companion.handle(link, _imu(0), 0.0)
+    companion.handle(link, FrameAnnounced(33_000), 0.0)  # announced, then lost on the way
+    waited = []
+    original = companion.store.wait_processed
+    companion.store.wait_processed = lambda stamp_ns, timeout_s: waited.append(stamp_ns) or original(stamp_ns, timeout_s)
+    for t in range(33_000, 66_000, 1000):
+        companion.handle(link, _imu(t), 0.0)
+    assert waited == [33_000_000]  # once, then on without it (before: at each of the 33 steps)
+    assert len(link.setpoints) == 34 and companion.once.counts["frame_wait_timeout"] == 1
