@@ -1,5 +1,6 @@
-"""The companion over a serial line: a pseudo-terminal pair, the companion on its device path
-(pyserial, as on a real UART), a pymavlink flight controller on the other end."""
+"""The companion's FCU link: over a serial line (a pseudo-terminal pair, the companion on its
+device path through pyserial as on a real UART, a pymavlink flight controller on the other end),
+and its setpoint stamps."""
 
 import os
 import sys
@@ -51,3 +52,24 @@ def test_the_companion_speaks_mavlink_over_a_serial_device():
     os.close(slave)
     assert heard, output
     assert heard[0].type == mav.MAV_TYPE_ONBOARD_CONTROLLER and heard[0].get_srcComponent() == 191
+
+
+def test_time_boot_ms_wraps_after_49_7_days_of_fcu_uptime_instead_of_failing():
+    import numpy as np
+
+    from companion.config import MavlinkConfig
+    from companion.fcu_link import MavlinkFcuLink
+    from companion.setpoints import RateCommand
+    from tests.processes import free_port, pymavlink_peer, wait_for
+
+    port = free_port()
+    fcu = pymavlink_peer(f"udpin:127.0.0.1:{port}", 1, 1)
+    link = MavlinkFcuLink(MavlinkConfig(url=f"udpout:127.0.0.1:{port}"))
+    try:
+        fifty_days_us = 50 * 86400 * 1_000_000
+        link.send_setpoint(fifty_days_us, RateCommand(np.array([0.1, 0.0, 0.0]), 0.4))
+        msg = wait_for(fcu, "SET_ATTITUDE_TARGET", 3.0)
+        assert msg.time_boot_ms == (fifty_days_us // 1000) % 2**32 and msg.body_roll_rate == np.float32(0.1)
+    finally:
+        link.close()
+        fcu.close()
