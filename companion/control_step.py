@@ -51,6 +51,8 @@ __all__ = ["ImuSample", "FrameFeatures", "StepResult", "ControlStep"]
 
 _DEFAULT_DT_S = 0.001
 _CLOCK_RESET_US = 1_000_000
+_FUTURE_FRAME_US = 100_000
+"""A frame stamped this far ahead of the newest IMU stamp cannot be of this FC's clock."""
 
 
 @dataclass(frozen=True)
@@ -145,6 +147,11 @@ class ControlStep:
         return damped_features(s, self._rates.update(s, stamp_ns * 1e-9), self.config.level), P
 
     def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:
+        if self.config.clock.frame_stamps == "fcu" and measurement.stamp_ns // 1000 > now_us + _FUTURE_FRAME_US:
+            # its age would be negative, so it would count as fresh for good: a clock mix-up or a forgery
+            self._rejected = True
+            return None, ("frame_from_the_future", f"frame stamped {measurement.stamp_ns // 1000 - now_us} us ahead of "
+                                                   "the FC's clock: refused (frame_stamps = \"fcu\" needs frames in its clock)")
         try:
             s, P = self._features(measurement.points, measurement.stamp_ns, y)
         except DegeneratePointSet as exc:

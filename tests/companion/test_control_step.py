@@ -251,3 +251,14 @@ def test_lockstep_waits_for_an_announced_frame_that_never_comes_once_not_at_ever
         companion.handle(link, _imu(t), 0.0)
     assert waited == [33_000_000]  # once, then on without it (before: at each of the 33 steps)
     assert len(link.setpoints) == 34 and companion.once.counts["frame_wait_timeout"] == 1
+
+
+def test_a_frame_stamped_ahead_of_the_fcus_clock_is_refused_not_fresh_for_good(config, goal_points):
+    # its age (IMU time - stamp) would be negative: it would count as fresh whatever happened after
+    step, _ = _streaming(config, goal_points, 300_000)
+    future = PointMeasurement(goal_points, 10_000_000 * 1000)  # t = 10 s, the FC at 0.3 s
+    result = step.step(_imu(300_000), LEVEL, future, False, 999)
+    assert result.problem[0] == "frame_from_the_future" and result.output == "hold"
+    for t in range(301_000, 2_600_000, 1000):  # no valid frame after: stale, so LAND, as without it
+        result = step.step(_imu(t), LEVEL, future, False, 999)
+    assert step.supervisor.state.value == "LANDING"
