@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["DetectionConfig", "BlobDetector"]
+__all__ = ["DetectionConfig", "BlobDetector", "BlobTracker"]
 
 
 @dataclass(frozen=True)
@@ -33,20 +33,32 @@ class BlobDetector:
 
     def detect(self, image: np.ndarray) -> np.ndarray:
         """Centroids (M, 2) in px of the bright blobs of a mono8 image (H, W)."""
+        return self.detect_boxes(image)[0]
+
+    def detect_boxes(self, image: np.ndarray, window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+        """Centroids (M, 2) px, their refinement boxes (M, 4: x0, y0, x1, y1 px, exclusive ends) and
+        whether any box reaches the edge of ``window`` (x0, y0, x1, y1 px; None: the whole image)
+        inside the image, where the whole-image result could differ. Inside a window the result is
+        the whole image's for every blob whose box stays clear of the window's edge."""
         if image.ndim != 2 or image.dtype != np.uint8:
             raise ValueError(f"expected a mono8 image (H, W) uint8, got {image.shape} {image.dtype}")
+        full_h, full_w = image.shape
+        wx0, wy0, wx1, wy1 = window if window is not None else (0, 0, full_w, full_h)
+        image = image[wy0:wy1, wx0:wx1]
         _, mask = cv2.threshold(image, self.threshold, 255, cv2.THRESH_BINARY)
         count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         h, w = image.shape
         g = self.grow_px
         kernel = np.ones((2 * g + 1, 2 * g + 1), np.uint8)
-        out = []
+        out, boxes, at_edge = [], [], False
         for label in range(1, count):
             x, y, bw, bh, area = stats[label]
             if not self.min_area_px <= area <= self.max_area_px:
                 continue
             x0, y0 = max(x - g - 1, 0), max(y - g - 1, 0)
             x1, y1 = min(x + bw + g + 1, w), min(y + bh + g + 1, h)
+            at_edge |= ((x - g - 1 < 0 < wx0) or (y - g - 1 < 0 < wy0) or (x + bw + g + 1 > w and wx1 < full_w)
+                        or (y + bh + g + 1 > h and wy1 < full_h))
             window = image[y0:y1, x0:x1].astype(np.float32)
             grown = cv2.dilate((labels[y0:y1, x0:x1] == label).astype(np.uint8), kernel)
             border = np.concatenate([window[0], window[-1], window[:, 0], window[:, -1]])
@@ -55,9 +67,47 @@ class BlobDetector:
             if total <= 0:
                 continue
             vs, us = np.mgrid[y0:y1, x0:x1]
-            out.append(((weights * us).sum() / total, (weights * vs).sum() / total))
+            out.append(((weights * us).sum() / total + wx0, (weights * vs).sum() / total + wy0))
+            boxes.append((x0 + wx0, y0 + wy0, x1 + wx0, y1 + wy0))
         pts = np.array(out, dtype=float).reshape(-1, 2)
-        return pts[np.argsort(pts[:, 0])]
+        order = np.argsort(pts[:, 0])
+        return pts[order], np.array(boxes, dtype=int).reshape(-1, 4)[order], at_edge
+
+
+class BlobTracker:
+    """:class:`BlobDetector` in a window around the landmarks of the last frame, the whole image
+    when that fails (the first frame, a wrong count, a blob at the window's edge).
+
+    The window is the last blobs' boxes grown by ``margin`` (px; at least ``min_margin_px``, or
+    ``margin_share`` of the boxes' span, for the motion between frames). A window result is the
+    whole-image result for the same blobs (same pixels, same refinement windows; equal to float
+    rounding, ~1e-13 px), so tracking
+    changes the cost, not the centroids; clutter outside the window is not seen."""
+
+    def __init__(self, detector: BlobDetector, count: int, min_margin_px: int = 16, margin_share: float = 0.25):
+        self.detector, self.count = detector, count
+        self.min_margin_px, self.margin_share = min_margin_px, margin_share
+        self.window: tuple[int, int, int, int] | None = None
+        self.fallbacks = 0
+
+    def detect(self, image: np.ndarray) -> np.ndarray:
+        """Centroids (M, 2) px, as :meth:`BlobDetector.detect`."""
+        if self.window is not None:
+            pts, boxes, at_edge = self.detector.detect_boxes(image, self.window)
+            if len(pts) == self.count and not at_edge:
+                self.window = self._window_around(boxes, image.shape)
+                return pts
+            self.fallbacks += 1
+        pts, boxes, _ = self.detector.detect_boxes(image)
+        self.window = self._window_around(boxes, image.shape) if len(pts) == self.count else None
+        return pts
+
+    def _window_around(self, boxes: np.ndarray, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+        x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
+        x1, y1 = boxes[:, 2].max(), boxes[:, 3].max()
+        margin = max(self.min_margin_px, int(self.margin_share * max(x1 - x0, y1 - y0)))
+        h, w = shape
+        return max(int(x0) - margin, 0), max(int(y0) - margin, 0), min(int(x1) + margin, w), min(int(y1) + margin, h)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.detection import BlobDetector
+from companion.detection import BlobDetector, BlobTracker
 
 __all__ = ["Intrinsics", "PointMeasurement", "Rejected", "FeatureExtractor"]
 
@@ -56,15 +56,18 @@ class Rejected:
 
 
 class FeatureExtractor:
-    """Frame -> :class:`PointMeasurement` or :class:`Rejected`."""
+    """Frame -> :class:`PointMeasurement` or :class:`Rejected`; the landmarks are tracked in a
+    window around the last frame's (:class:`~companion.detection.BlobTracker`), the same
+    centroids as a whole-image search at a fraction of its cost."""
 
     def __init__(self, intrinsics: Intrinsics, detector: BlobDetector, point_count: int):
         self.intrinsics = intrinsics
         self.detector = detector
         self.point_count = point_count
+        self.tracker = BlobTracker(detector, point_count)
 
     def measure(self, image: np.ndarray, stamp_ns: int) -> PointMeasurement | Rejected:
-        pixels = self.detector.detect(image)
+        pixels = self.tracker.detect(image)
         if len(pixels) != self.point_count:
             kind = "missing" if len(pixels) < self.point_count else "extra"
             return Rejected(f"{kind} landmark: {len(pixels)} blobs, expected {self.point_count}", stamp_ns)

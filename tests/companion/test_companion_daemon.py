@@ -26,10 +26,12 @@ mav = mavutil.mavlink
 
 
 class Camera(threading.Thread):
-    """Publishes rendered frames of a fixed pose at 30 Hz until stopped."""
+    """Publishes rendered frames of a fixed pose at 30 Hz until stopped, stamped in the FCU's
+    clock (``fc_time_us``) as a camera synchronised to the flight controller stamps them."""
 
-    def __init__(self, session, case, position):
+    def __init__(self, session, case, position, fc_time_us=lambda: 0):
         super().__init__(daemon=True)
+        self.fc_time_us = fc_time_us
         self.pub = session.declare_publisher("ibvs/camera/image")
         self.info = session.declare_publisher("ibvs/camera/info")
         cam = case.camera
@@ -40,7 +42,7 @@ class Camera(threading.Thread):
     def run(self):
         seq = 0
         while not self.stop.is_set():
-            self.pub.put(encode_frame(Frame(self.image, seq * 33_000_000, seq)))
+            self.pub.put(encode_frame(Frame(self.image, self.fc_time_us() * 1000, seq)))
             self.info.put(self.info_payload)
             seq += 1
             time.sleep(0.033)
@@ -86,7 +88,7 @@ def companion_vs_peers(case1, request, tmp_path):
         env["IBVS_MAVLINK_SIGNING_KEY_FILE"] = f'"{key_file}"'
     fcu = Fcu(mav_port, key)
     with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
-        camera = Camera(session, case1, (0.05, 0.0, 0.6))
+        camera = Camera(session, case1, (0.05, 0.0, 0.6), lambda: fcu.t_us)
         camera.start()
         args = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
                 "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]

@@ -46,3 +46,21 @@ def test_ground_texture_never_reaches_the_detection_threshold(case1):
     img = renderer.render(np.array([0.0, 0.0, 1.0]), quat_from_euler(0, 0, 0))
     assert img.max() < BlobDetector().threshold
     assert len(BlobDetector().detect(img)) == 0
+
+
+def test_tracking_in_a_window_finds_the_whole_images_centroids_and_falls_back_when_the_view_jumps(case1):
+    from companion.detection import BlobTracker
+
+    renderer = Renderer(case1.camera, case1.landmarks.array, RenderSettings(pixel_noise=2.0))
+    detector, rng = BlobDetector(), np.random.default_rng(4)
+    tracker = BlobTracker(detector, 4)
+    for k in range(60):  # a descent with drift and yaw, 30 Hz-like steps
+        f = k / 59
+        img = renderer.render(np.array([0.3 * (1 - f), -0.2 * (1 - f), 3.0 - 2.4 * f]), quat_from_euler(0.0, 0.0, 0.6 * (1 - f)), rng)
+        np.testing.assert_allclose(tracker.detect(img), detector.detect(img), rtol=0, atol=1e-9)  # float rounding only
+    assert tracker.fallbacks == 0 and tracker.window is not None
+    jumped = renderer.render(np.array([1.0, 1.0, 2.0]), quat_from_euler(0.0, 0.0, 0.0), rng)  # the landmarks far off the window
+    np.testing.assert_allclose(tracker.detect(jumped), detector.detect(jumped), rtol=0, atol=1e-9)
+    assert tracker.fallbacks == 1
+    blank = np.zeros_like(jumped)
+    assert len(tracker.detect(blank)) == 0 and tracker.window is None  # lost: the next frame searches all of it

@@ -1,0 +1,75 @@
+"""Frame -> features: the companion's per-frame cost at 320x240, 640x480 and 1280x720.
+
+    python benchmarks/frame_features.py [FRAMES]
+
+Renders a Case 1-like descent (the plant's renderer, 2 px noise, the camera scaled to each
+resolution), then times on the same frames: the whole-image detector (the baseline), and the
+companion's FeatureExtractor (tracking in a window, detection + undistortion). Prints the machine,
+median and p99 (ms) and the ratio to the baseline, and checks that both give the same centroids.
+"""
+
+import dataclasses
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from companion.detection import BlobDetector, BlobTracker  # noqa: E402
+from companion.frames import quat_from_euler  # noqa: E402
+from companion.vision import FeatureExtractor, Intrinsics  # noqa: E402
+from ibvs_sitl.case import load_case  # noqa: E402
+from sitl_plant.render import Renderer, RenderSettings  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+SIZES = ((320, 240), (640, 480), (1280, 720))
+
+
+def frames_of(case, width, height, count):
+    cam = case.camera
+    scale = width / cam.width_px
+    camera = dataclasses.replace(cam, width_px=width, height_px=height, fx_px=cam.fx_px * scale, fy_px=cam.fy_px * scale,
+                                 cx_px=(width - 1) / 2, cy_px=(height - 1) / 2)
+    renderer = Renderer(camera, case.landmarks.array, RenderSettings(pixel_noise=2.0))
+    rng = np.random.default_rng(1)
+    out = []
+    for k in range(count):
+        f = k / max(count - 1, 1)  # a descent from 3 m with a drift and a slow yaw, as Case 1's end
+        pos = np.array([0.3 * (1 - f), -0.2 * (1 - f), 3.0 - 2.4 * f])
+        out.append(renderer.render(pos, quat_from_euler(0.02 * np.sin(7 * f), -0.02 * f, 0.6 * (1 - f)), rng))
+    return camera, out
+
+
+def timed(fn, frames):
+    times = []
+    for img in frames:
+        start = time.perf_counter()
+        fn(img)
+        times.append((time.perf_counter() - start) * 1e3)
+    return np.median(times), np.percentile(times, 99)
+
+
+def main() -> int:
+    count = int(sys.argv[1]) if len(sys.argv) > 1 else 300
+    case = load_case(ROOT / "configs" / "cases" / "case1.toml")
+    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_implementation()} {platform.python_version()}, "
+          f"{count} frames per size")
+    print(f"{'size':>10} {'whole image':>22} {'tracked (extractor)':>22} {'ratio':>7} {'fallbacks':>9}")
+    for width, height in SIZES:
+        camera, frames = frames_of(case, width, height, count)
+        detector = BlobDetector()
+        whole = timed(detector.detect, frames)
+        extractor = FeatureExtractor(Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px), detector, 4)
+        tracked = timed(lambda img: extractor.measure(img, 0), frames)
+        tracker = BlobTracker(detector, 4)
+        worst = max(float(np.abs(tracker.detect(img) - detector.detect(img)).max()) for img in frames)
+        print(f"{width}x{height:<5} {whole[0]:8.3f} / {whole[1]:6.3f} ms     {tracked[0]:8.3f} / {tracked[1]:6.3f} ms  "
+              f"{tracked[0] / whole[0]:6.2f}x {extractor.tracker.fallbacks:>9}   (median / p99; centroids differ by {worst:.1e} px)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
