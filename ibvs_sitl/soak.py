@@ -201,6 +201,7 @@ def _plot(rows: list[dict], path: Path) -> None:
     mem.grid(alpha=0.3)
     err.plot(t, [100 * r.get("error_m", np.nan) for r in rows], marker=".", color="tab:red")
     err.set_ylabel("position error (cm)")
+    err.set_yscale("log")
     err.set_xlabel("wall time (min)")
     err.grid(alpha=0.3)
     fig.suptitle("ibvs-sitl soak: both processes, real-time clock")
