@@ -204,7 +204,7 @@ def test_garbage_and_nan_are_counted_not_fatal(plant):
     assert proc.popen.poll() is None
 
 
-def test_signing_rejects_unsigned_and_wrongly_signed(tmp_path):
+def test_signing_rejects_unsigned_wrongly_signed_and_forged_packets_and_one_forged_packet_locks_nothing(tmp_path):
     key_file = tmp_path / "key"
     key_file.write_text("correct horse battery staple")
     port = free_port()
@@ -224,8 +224,10 @@ def test_signing_rejects_unsigned_and_wrongly_signed(tmp_path):
         hb = wait_for(good, "HEARTBEAT", 2.0)
         assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
         assert wait_for(good, "SYS_STATUS", 2.0).errors_comm >= 2
+        good.write(forged_signed_packet(250, 190))  # the good peer's own stream, timestamp 2^48-1
+        assert _command(good, 31000).result == mav.MAV_RESULT_UNSUPPORTED  # still answered: nothing locked
         good.close()
-    assert "bad signature" in proc.output()
+    assert "bad_signature" in proc.output() and "unsigned_packet_on_a_signed_link" in proc.output()
 
 
 def _no_ack(link, command, within_s=1.0) -> bool:
@@ -234,21 +236,6 @@ def _no_ack(link, command, within_s=1.0) -> bool:
     except AssertionError:
         return True
     return False
-
-
-def test_one_forged_signed_packet_does_not_lock_the_signed_link(tmp_path):
-    key_file = tmp_path / "key"
-    key_file.write_text("correct horse battery staple")
-    port = free_port()
-    with running(plant_args(port, free_tcp_port(), "--signing-key", str(key_file))) as proc:
-        from companion.mavlink_io import load_signing_key
-
-        good = gcs_link(port, system=250, signing_key=load_signing_key(key_file))
-        hello(good)
-        good.write(forged_signed_packet(250, 190))  # the good peer's own stream, timestamp 2^48-1
-        assert _command(good, 31000).result == mav.MAV_RESULT_UNSUPPORTED  # still answered
-        good.close()
-    assert "bad_signature" in proc.output()
 
 
 def test_a_signed_packet_replayed_on_another_link_or_to_a_restarted_plant_is_refused(tmp_path):
