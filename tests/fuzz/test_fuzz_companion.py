@@ -1,6 +1,7 @@
 """MAVLink bytes into the companion: its FCU link (a real UDP link, in process) and the daemon's
 event handling, with the control step running on whatever survives."""
 
+import select
 import socket
 
 import numpy as np
@@ -50,13 +51,16 @@ def target():
 
 
 def _events(link, sender, address, data):
+    """The events of one datagram: sent, waited for, and read until the socket is empty."""
     sender.sendto(data, address)
+    fd = link.link.fd
+    select.select([fd], [], [], 0.5)
     events = []
-    for _ in range(50):
-        events += link.receive(0.001)
-        if events:
-            break
-    return events
+    while True:
+        got = link.receive(0.0)
+        events += got
+        if not got and not select.select([fd], [], [], 0)[0]:
+            return events
 
 
 @fuzz
