@@ -52,6 +52,17 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode()).digest()
 
 
+def _lean_post_message(msg) -> None:
+    """What a link does with each message it parsed: stamp it, nothing more.
+
+    pymavlink's own ``post_message`` books every message into per-link state that grows with
+    whatever a peer sends: the last message of every type per system, one more entry per distinct
+    instance-field value, and every PARAM_VALUE name and value ever seen. Random traffic (the fuzz
+    suite's 10,000 cases) grew the companion by 300 MB that way. Nothing here reads that state."""
+    msg._posted = True
+    msg._timestamp = time.time()
+
+
 def open_link(url: str, source_system: int, source_component: int, signing=None):
     """A pymavlink ``mavfile`` for ``url``; with a :class:`companion.signing.Signing`, outgoing
     messages are signed and unsigned or wrongly signed incoming ones are refused (they surface as
@@ -60,6 +71,7 @@ def open_link(url: str, source_system: int, source_component: int, signing=None)
         url, source_system=source_system, source_component=source_component, dialect=MAVLINK_DIALECT, autoreconnect=True
     )
     link.WIRE_PROTOCOL_VERSION = "2.0"
+    link.post_message = _lean_post_message
     if isinstance(getattr(link, "port", None), socket.socket) and link.port.type == socket.SOCK_DGRAM:
         # 1 kHz telemetry arrives in bursts: the default ~200 kB buffer drops datagrams behind a busy reader
         link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_BUFFER_BYTES)

@@ -73,3 +73,35 @@ def test_time_boot_ms_wraps_after_49_7_days_of_fcu_uptime_instead_of_failing():
     finally:
         link.close()
         fcu.close()
+
+
+def test_a_flood_of_distinct_parameter_names_and_systems_leaves_no_state_behind():
+    # pymavlink's own bookkeeping kept every PARAM_VALUE name, and the last message of every type
+    # per system, for good: a peer could grow the companion without bound
+    import socket
+    import tracemalloc
+
+    from companion.config import MavlinkConfig
+    from companion.fcu_link import MavlinkFcuLink
+    from tests.processes import free_port
+
+    port = free_port()
+    link = MavlinkFcuLink(MavlinkConfig(url=f"udpin:127.0.0.1:{port}"))
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    encoders = [mav.MAVLink(None, srcSystem=s, srcComponent=1) for s in range(1, 256)]
+    try:
+        tracemalloc.start()
+        before = tracemalloc.take_snapshot()
+        for k in range(20_000):
+            msg = mav.MAVLink_param_value_message(f"P{k:014d}".encode(), 1.0, mav.MAV_PARAM_TYPE_REAL32, 20_000, k % 65535)
+            sender.sendto(msg.pack(encoders[k % 255]), ("127.0.0.1", port))
+            if k % 50 == 49:
+                link.receive(0.01)
+        link.receive(0.05)
+        grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(before, "filename") if "pymavlink" in s.traceback[0].filename)
+        tracemalloc.stop()
+    finally:
+        sender.close()
+        link.close()
+    assert all(not state.params for state in link.link.param_state.values()) and len(link.link.sysid_state) <= 1
+    assert grown < 200_000, grown  # bytes held by pymavlink after 20,000 packets

@@ -2,13 +2,13 @@
 
 Each target runs ``FUZZ_EXAMPLES`` cases: 300 by default (the fast form, in ``.ci/run``), and
 ``FUZZ_EXAMPLES=10000 pytest tests/fuzz`` is the long form. No example may raise anything but the
-surface's own error type, leave a non-finite state, or go uncounted.
+surface's own error type, leave a non-finite state, or go uncounted; over all of them the MAVLink
+targets' memory stays flat (:func:`memory_growth_mb`).
 """
 
 import os
 
-import pytest
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, given, settings
 
 from ibvs_sitl.soak import sample_process
 
@@ -18,12 +18,27 @@ fuzz = settings(max_examples=FUZZ_EXAMPLES, deadline=None, database=None, derand
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.filter_too_much])
 
 
-@pytest.fixture(autouse=True, scope="module")
-def bounded_memory():
-    """Each fuzz module's resident memory may grow by at most 64 MB over all its cases (a leak of
-    a few kB per case shows in the long form)."""
+def examples(strategy, count: int = FUZZ_EXAMPLES) -> list:
+    """``count`` inputs drawn from ``strategy`` up front, so that a memory check sees the target's
+    growth, not hypothesis's own."""
+    drawn: list = []
+
+    @settings(max_examples=count, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+    @given(strategy)
+    def draw(value):
+        drawn.append(value)
+
+    draw()
+    return drawn
+
+
+def memory_growth_mb(run, inputs: list) -> float:
+    """Resident memory growth (MB) of this process while ``run`` takes every input (after a warm-up
+    of the first tenth)."""
+    warm = max(1, len(inputs) // 10)
+    for value in inputs[:warm]:
+        run(value)
     before = sample_process(os.getpid()).rss_mb
-    yield
-    growth = sample_process(os.getpid()).rss_mb - before
-    print(f"fuzz module memory growth: {growth:.1f} MB over {FUZZ_EXAMPLES} cases per target")
-    assert growth < 64.0, f"resident memory grew {growth:.1f} MB over the module's cases"
+    for value in inputs[warm:]:
+        run(value)
+    return sample_process(os.getpid()).rss_mb - before

@@ -13,7 +13,7 @@ from companion.daemon import Companion
 from companion.fcu_link import BadInput, MavlinkFcuLink
 from companion.setpoints import RateCommand, TorqueCommand
 from ibvs_sitl.child_process import free_port
-from tests.fuzz.conftest import fuzz
+from tests.fuzz.conftest import FUZZ_EXAMPLES, examples, fuzz, memory_growth_mb
 from tests.fuzz.mavlink_inputs import mavlink_bytes, packet
 
 
@@ -83,3 +83,15 @@ def test_well_formed_packets_from_the_fcu_itself_never_raise(target, data):
     link, sender, address, companion = target
     for event in _events(link, sender, address, data):
         companion.handle(_Recorder(), event, 0.0)
+
+
+def test_memory_stays_flat_over_every_input(target):
+    link, sender, address, companion = target
+
+    def run(data):
+        for event in _events(link, sender, address, data[:1400]):
+            companion.handle(_Recorder(), event, 0.0)
+
+    growth = memory_growth_mb(run, examples(mavlink_bytes()))
+    print(f"companion: {growth:+.2f} MB over {FUZZ_EXAMPLES} inputs")
+    assert growth < 5.0  # pymavlink's own bookkeeping grew 1.4 kB per input here

@@ -13,7 +13,7 @@ from ibvs_sitl.child_process import free_port
 from sitl_plant.config import load_plant_config
 from sitl_plant.mavlink_server import PARAMS, MavlinkServer
 from sitl_plant.plant import Plant
-from tests.fuzz.conftest import fuzz
+from tests.fuzz.conftest import FUZZ_EXAMPLES, examples, fuzz, memory_growth_mb
 from tests.fuzz.mavlink_inputs import mavlink_bytes, packet
 
 mav = mavutil.mavlink
@@ -88,3 +88,16 @@ def test_well_formed_hostile_packets_never_make_the_fc_command_non_finite(target
     thrust, torque = plant.fc.update(plant.time_s, plant.state.quat, plant.imu_sample.gyro_rad_s, plant.state.velocity_m_s,
                                      plant.step_s)
     assert math.isfinite(thrust) and np.all(np.isfinite(torque))
+
+
+def test_memory_stays_flat_over_every_input(target):
+    plant, server, sender, address = target
+
+    def run(data):
+        _deliver(server, sender, address, data[:1400])
+        plant.advance()
+        server.send_step()
+
+    growth = memory_growth_mb(run, examples(mavlink_bytes()))
+    print(f"plant: {growth:+.2f} MB over {FUZZ_EXAMPLES} inputs")
+    assert growth < 5.0
