@@ -52,15 +52,19 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode()).digest()
 
 
-def _lean_post_message(msg) -> None:
-    """What a link does with each message it parsed: stamp it, nothing more.
+def _lean_post_message(link, msg) -> None:
+    """What a link does with each message it parsed: stamp it and note its system (at most 256,
+    which ``recv_match`` needs), nothing more.
 
     pymavlink's own ``post_message`` books every message into per-link state that grows with
     whatever a peer sends: the last message of every type per system, one more entry per distinct
-    instance-field value, and every PARAM_VALUE name and value ever seen. Random traffic (the fuzz
-    suite's 10,000 cases) grew the companion by 300 MB that way. Nothing here reads that state."""
+    instance-field value, and every PARAM_VALUE name and value ever seen (1.4 kB per input of the
+    fuzz suite's random traffic). Nothing here reads that state."""
     msg._posted = True
     msg._timestamp = time.time()
+    system = msg.get_srcSystem()
+    if system not in link.sysid_state:
+        link.sysid_state[system] = mavutil.mavfile_state()
 
 
 def open_link(url: str, source_system: int, source_component: int, signing=None):
@@ -71,7 +75,7 @@ def open_link(url: str, source_system: int, source_component: int, signing=None)
         url, source_system=source_system, source_component=source_component, dialect=MAVLINK_DIALECT, autoreconnect=True
     )
     link.WIRE_PROTOCOL_VERSION = "2.0"
-    link.post_message = _lean_post_message
+    link.post_message = lambda msg: _lean_post_message(link, msg)
     if isinstance(getattr(link, "port", None), socket.socket) and link.port.type == socket.SOCK_DGRAM:
         # 1 kHz telemetry arrives in bursts: the default ~200 kB buffer drops datagrams behind a busy reader
         link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_BUFFER_BYTES)

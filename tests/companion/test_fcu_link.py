@@ -103,5 +103,6 @@ def test_a_flood_of_distinct_parameter_names_and_systems_leaves_no_state_behind(
     finally:
         sender.close()
         link.close()
-    assert all(not state.params for state in link.link.param_state.values()) and len(link.link.sysid_state) <= 1
+    assert all(not state.params for state in link.link.param_state.values())
+    assert all(set(state.messages) <= {"MAV", "HOME"} for state in link.link.sysid_state.values())  # as created, no message kept
     assert grown < 200_000, grown  # bytes held by pymavlink after 20,000 packets
