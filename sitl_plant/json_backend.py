@@ -9,7 +9,7 @@ integration step, the JSON state back to the packet's sender. Camera frames,
 ``<ns>/truth/pose`` and ``<ns>/truth/steps`` go out on Zenoh as in the MAVLink
 mode, stamped in the same clock ArduPilot runs on (the JSON timestamps). A
 vehicle held at a case's start pose is released once ArduPilot's rotors carry
-half its weight. A resent packet (same frame count) is answered again without
+a tenth of its weight (armed and spun up). A resent packet (same frame count) is answered again without
 a step; a malformed one is counted, logged once and ignored.
 """
 

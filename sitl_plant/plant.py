@@ -29,6 +29,9 @@ from sitl_plant.rigid_body import RigidBodyState, specific_force, step
 __all__ = ["Plant"]
 
 _LAND_DETECT_S = 0.3
+_SPUN_UP_SHARE = 0.1
+"""An external flight controller's rotors carrying this share of the weight have been armed and
+spun up: a vehicle held at its start pose is let go."""
 
 
 class Plant:
@@ -135,9 +138,11 @@ class Plant:
     def advance_external(self, thrust_n: float, torque_nm: np.ndarray) -> None:
         """One step under a wrench an external flight controller's rotors made (N, N m FLU; the
         rotors' limits already applied), e.g. ArduPilot's over its JSON interface. A held vehicle
-        is released once the rotors carry half its weight (it has been armed and throttled up)."""
+        is released once the rotors carry a tenth of its weight (it has been armed and spun up; eq. 56
+        may ask for less than the weight at the start, as Case 1's descent from 5.5 m does)."""
         self.commanded_thrust_n, self.commanded_torque_nm = thrust_n, np.asarray(torque_nm, dtype=float)
-        if self.held and thrust_n >= 0.5 * self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2:
+        if self.held and thrust_n >= _SPUN_UP_SHARE * self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2:
+            self.fc.armed = True  # the external flight controller's, as far as the truth record can tell
             self._release()
         self._integrate(thrust_n, self.commanded_torque_nm, through_mixer=False)
 
