@@ -10,7 +10,8 @@ a valid CRC, a garbage signature and timestamp 2^48-1 makes every genuine packet
 1. refused unless its signature matches (nothing is stored);
 2. refused if its timestamp is not newer than the last accepted one of its stream
    (link id, system, component), or, for a stream not seen before, more than 60 s older than the
-   newest timestamp this process knows (the MAVLink specification's rule);
+   wall clock or the newest timestamp accepted (the MAVLink specification's rule; our own send
+   timestamp, leased ahead after a restart, is not the yardstick);
 3. accepted: then, and only then, the stream's timestamp is stored.
 
 :class:`Signing` is shared by all links of a process that use one key, so a packet captured on
@@ -83,6 +84,7 @@ class Signing:
         self.refused: Counter = Counter()
         self.accepted = 0
         self.streams: dict[tuple[int, int, int], int] = {}
+        self.newest = 0  # the newest timestamp accepted (10 us ticks)
         self.timestamp = _now_ticks(clock)
         self._lease = 0
         self._saved_at = -1e18
@@ -110,9 +112,10 @@ class Signing:
         last = self.streams.get(stream)
         if last is not None and timestamp <= last:
             self._refuse("replayed or old signature timestamp", error)
-        if last is None and timestamp + NEW_STREAM_WINDOW_TICKS < self.timestamp:
+        if last is None and timestamp + NEW_STREAM_WINDOW_TICKS < max(_now_ticks(self.clock), self.newest):
             self._refuse("new signed stream more than 60 s in the past", error)
         self.streams[stream] = timestamp
+        self.newest = max(self.newest, timestamp)
         self.timestamp = max(self.timestamp, min(timestamp, _MAX_TIMESTAMP))
         self.accepted += 1
         self._dirty = True
@@ -145,6 +148,7 @@ class Signing:
             state = json.loads(self.state_file.read_text())
             self.timestamp = max(self.timestamp, int(state["timestamp"]))
             self.streams = {(int(l), int(s), int(c)): int(t) for l, s, c, t in state["streams"]}
+            self.newest = max(self.streams.values(), default=0)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"signing state file {self.state_file} is unreadable ({exc}); delete it only if "
                              "no replay is possible, it guards against replayed packets") from exc

@@ -149,3 +149,12 @@ def test_a_corrupt_state_file_is_an_error_naming_it(tmp_path):
     state.write_text("{not json")
     with pytest.raises(ValueError, match="signing.json"):
         Signing(KEY, state)
+
+
+def test_after_a_restart_a_new_peer_is_accepted_though_our_own_timestamp_was_leased_ahead(tmp_path):
+    state = tmp_path / "signing.json"
+    first = Signing(KEY, state, clock=lambda: 1.9e9)
+    assert _ok(parse(receiver(first), packet(signer(system=20))))
+    again = Signing(KEY, state, clock=lambda: 1.9e9 + 1)  # its send timestamp now ~100 s ahead
+    newcomer = signer(system=21, timestamp=int((1.9e9 + 1 - EPOCH_2015_S) * TICKS_PER_S))
+    assert _ok(parse(receiver(again), packet(newcomer)))
