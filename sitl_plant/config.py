@@ -71,10 +71,10 @@ class Clock:
         if self.mode not in ("lockstep", "realtime"):
             raise ValueError("mode must be 'lockstep' or 'realtime'")
         ms = self.step_s * 1000.0
-        if not self.step_s > 0 or abs(ms - round(ms)) > 1e-9:
-            raise ValueError("step_s must be a whole number of milliseconds (setpoints are stamped in ms)")
-        if not self.lockstep_timeout_s > 0:
-            raise ValueError("lockstep_timeout_s must be > 0")
+        if not 0 < self.step_s <= 0.1 or abs(ms - round(ms)) > 1e-9:
+            raise ValueError("step_s must be a whole number of milliseconds in 1-100 (setpoints are stamped in ms)")
+        if not 0 < self.lockstep_timeout_s <= 60:
+            raise ValueError("lockstep_timeout_s must be in (0, 60] s")
 
 
 @dataclass(frozen=True)

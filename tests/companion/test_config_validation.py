@@ -42,3 +42,13 @@ def test_teach_with_no_frames_and_a_directory_config_exit_2_without_traceback(tm
     for args in (["teach", "--out", str(tmp_path / "t.toml"), "--frames", "0"], ["--config", str(tmp_path)]):
         proc = subprocess.run([sys.executable, "-m", "companion.daemon", *args], capture_output=True, text=True, timeout=60)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("line", ["step_s = 1.797693134862316e+305", "step_s = inf", "lockstep_timeout_s = nan"])
+def test_a_huge_or_non_finite_plant_clock_is_a_config_error_not_an_overflow(tmp_path, line):
+    from sitl_plant.config import load_plant_config
+
+    path = tmp_path / "plant.toml"
+    path.write_text(f"[clock]\n{line}\n")
+    with pytest.raises(ConfigError, match="clock"):  # found by the long fuzz form: OverflowError before
+        load_plant_config(path)
