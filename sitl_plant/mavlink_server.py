@@ -173,6 +173,8 @@ class MavlinkServer:
         self.links = [Link.open(u, "onboard", c.telemetry, plant.step_s, signing, unasked) for u in urls]
         self.links += [Link.open(u, "gcs", c.gcs_telemetry, plant.step_s, signing, unasked) for u in gcs_urls]
         self.imu_sent = False  # whether the last send_step sent HIGHRES_IMU on an onboard link
+        self._converted_step: int | None = None
+        self._converted: tuple[np.ndarray, np.ndarray] | None = None
         self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
@@ -245,7 +247,7 @@ class MavlinkServer:
             return "extended_sys_state_send", (mav.MAV_VTOL_STATE_UNDEFINED, landed)
         if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"):
             imu = p.imu_sample
-            rates, q_ned = flu_to_frd(imu.gyro_rad_s), quat_enu_flu_to_ned_frd(p.reported_quat)
+            rates, q_ned = self._rates_and_attitude_frd_ned()
             if name == "ATTITUDE":
                 return "attitude_send", (p.time_ms, *euler_ned_frd(q_ned), *rates)
             if name == "ATTITUDE_QUATERNION":
@@ -269,6 +271,15 @@ class MavlinkServer:
             return "home_position_send", (round(g.origin_lat_deg * 1e7), round(g.origin_lon_deg * 1e7), round(g.origin_alt_m * 1e3),
                                           0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, p.time_us)
         raise KeyError(name)
+
+    def _rates_and_attitude_frd_ned(self) -> tuple[np.ndarray, np.ndarray]:
+        """The IMU rates (FRD) and reported attitude (NED <- FRD) of the current step, converted once
+        per step for the three messages that carry them."""
+        if self._converted_step != self.plant.k:
+            p = self.plant
+            self._converted = flu_to_frd(p.imu_sample.gyro_rad_s), quat_enu_flu_to_ned_frd(p.reported_quat)
+            self._converted_step = p.k
+        return self._converted
 
     def send_step(self) -> None:
         """Telemetry due at the plant's current step, on each link at its own rates."""

@@ -76,6 +76,13 @@ class Fcu:
         return [m for m in self.received if m.get_type() == "SET_ATTITUDE_TARGET"]
 
 
+def _stream_until_setpoints(fcu, count: int = 50, timeout_s: float = 20.0) -> None:
+    """Step the scripted FCU until the companion has sent ``count`` setpoints (or the time is up)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and len(fcu.setpoints()) < count:
+        fcu.step()
+
+
 @pytest.fixture
 def companion_vs_peers(case1, request, tmp_path):
     mav_port, zenoh_port = free_port(), free_tcp_port()
@@ -123,9 +130,7 @@ def test_companion_heartbeats_as_an_onboard_computer_streams_and_asks_for_offboa
 
 def test_nan_gyro_and_garbage_bytes_produce_no_output_and_no_crash(companion_vs_peers):
     fcu, proc, _ = companion_vs_peers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
-        fcu.step()
+    _stream_until_setpoints(fcu)
     assert len(fcu.setpoints()) >= 50, proc.output()
     for _ in range(20):
         fcu.step(gyro_frd=(math.nan, 0.0, 0.0))
@@ -144,9 +149,7 @@ def test_nan_gyro_and_garbage_bytes_produce_no_output_and_no_crash(companion_vs_
 
 def test_fcu_heartbeat_loss_stops_the_stream(companion_vs_peers):
     fcu, proc, _ = companion_vs_peers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
-        fcu.step()
+    _stream_until_setpoints(fcu)
     # keep sending IMU but no heartbeat for longer than fcu_timeout_s (3 s)
     fcu.t_us = fcu.t_us - fcu.t_us % 1_000_000 + 5000
     end = time.monotonic() + 4.5
@@ -175,9 +178,7 @@ def test_fcu_heartbeat_loss_stops_the_stream(companion_vs_peers):
 @pytest.mark.parametrize("companion_vs_peers", [{"IBVS_CAMERA_SOURCE": '"topic"', "IBVS_CAMERA_FX_PX": "50.0"}], indirect=True)
 def test_intrinsics_from_the_camera_info_topic_replace_the_config(companion_vs_peers):
     fcu, proc, _ = companion_vs_peers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
-        fcu.step()
+    _stream_until_setpoints(fcu)
     assert len(fcu.setpoints()) >= 50, proc.output()
     # with fx = 50 px the features would be 2.7x too large; from the topic (133 px) the torque is
     # the same small correction as with the right config: pitch-rate setpoint well below 1 rad/s
@@ -187,9 +188,7 @@ def test_intrinsics_from_the_camera_info_topic_replace_the_config(companion_vs_p
 @pytest.mark.parametrize("companion_vs_peers", [{"SIGNING": "a shared passphrase"}], indirect=True)
 def test_signed_link_both_ways(companion_vs_peers):
     fcu, proc, _ = companion_vs_peers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
-        fcu.step()
+    _stream_until_setpoints(fcu)
     assert len(fcu.setpoints()) >= 50, proc.output()  # the FCU link drops unsigned input
     assert fcu.link.mav.signing.goodsig_count > 50 and fcu.link.mav.signing.badsig_count == 0
     fcu.link.write(forged_signed_packet(1, 1))  # as from the FCU's own stream, timestamp 2^48-1
@@ -203,9 +202,7 @@ def test_signed_link_both_ways(companion_vs_peers):
 
 def test_an_imu_rate_beyond_any_gyros_range_is_refused_counted_and_sends_nothing(companion_vs_peers):
     fcu, proc, _ = companion_vs_peers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and len(fcu.setpoints()) < 50:
-        fcu.step()
+    _stream_until_setpoints(fcu)
     assert len(fcu.setpoints()) >= 50, proc.output()
     for _ in range(20):
         fcu.step(gyro_frd=(1.5e38, 0.0, 0.0))
