@@ -72,12 +72,10 @@ class _Truth:
     def __init__(self):
         self.position_m: np.ndarray | None = None
         self.time_s = -1.0
-        self.released = False
 
     def __call__(self, sample) -> None:
         data = json.loads(sample.payload.to_bytes())
         self.position_m, self.time_s = np.array(data["position_enu_m"]), data["time_us"] * 1e-6
-        self.released = data.get("release_time_us") is not None
 
 
 def soak(case_path: str | Path, minutes: float, out_root: Path, junk_hz: float = 0.0, every_s: float = 10.0,
@@ -134,8 +132,8 @@ def soak(case_path: str | Path, minutes: float, out_root: Path, junk_hz: float =
                         row["error_m"] = round(float(np.linalg.norm(truth.position_m - goal)), 4)
                     for child in children:
                         s = sample_process(child.popen.pid)
-                        cpu = 100.0 * (s.cpu_s - last_cpu.get(child.name, (s.cpu_s, now - every_s))[0]) / max(
-                            now - last_cpu.get(child.name, (0.0, now - every_s))[1], 1e-9)
+                        before = last_cpu.get(child.name)  # (CPU s, wall s) at the last sample
+                        cpu = 0.0 if before is None else 100.0 * (s.cpu_s - before[0]) / max(now - before[1], 1e-9)
                         last_cpu[child.name] = (s.cpu_s, now)
                         row[child.name] = {"rss_mb": round(s.rss_mb, 1), "fds": s.fds, "threads": s.threads, "cpu_pct": round(cpu, 1)}
                     rows.append(row)
