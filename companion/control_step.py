@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -45,6 +45,7 @@ from companion.level import FeatureRateFilter, damped_features, level_features, 
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
 from companion.supervisor import Supervisor
+from companion.vertical_speed import VerticalSpeed, hold_thrust_n
 from companion.vision import PointMeasurement
 
 __all__ = ["ImuSample", "FrameFeatures", "StepResult", "ControlStep"]
@@ -119,6 +120,7 @@ class ControlStep:
         self._offset = np.array(c.camera.offset_flu_m, dtype=float)
         self._gravity_filter = ComplementaryGravity(c.gravity.accel_gain_1_s)
         self._rates = FeatureRateFilter(c.level.rate_alpha, c.level.rate_beta)
+        self._vertical = VerticalSpeed(c.controller.gravity_m_s2)
         self._view: _View | None = None
         self._version_seen = 0
         self._rejected = False
@@ -136,14 +138,23 @@ class ControlStep:
         return None if attitude_q_enu_flu is None else gravity_direction(attitude_q_enu_flu)
 
     def _features(self, points: np.ndarray, stamp_ns: int, y: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """``s`` and ``P`` of a frame (raises DegeneratePointSet); level mode needs ``y``."""
+        """``s`` and ``P`` of a frame (raises DegeneratePointSet); level mode needs ``y``. Feeds the
+        gravity-aligned view's height (its ``a_n``, m) to the hold's vertical-speed estimate."""
         t = self.config.target
+        level = None
+        if y is not None:
+            try:
+                level = level_features(points, y, t.z_star_m, t.a_star, self._offset)
+                self._vertical.on_height(float(level[0][2]), stamp_ns * 1e-9)
+            except DegeneratePointSet:
+                if self.config.level.enabled:
+                    raise
         if not self.config.level.enabled:
             m = Moments.from_points(points)
             return features_from_moments(m, t.z_star_m, t.a_star), body_jacobian(interaction_from_moments(m, t.z_star_m, t.a_star), self._offset)
-        if y is None:
+        if level is None:
             raise DegeneratePointSet("no gravity direction yet for the level view")
-        s, P = level_features(points, y, t.z_star_m, t.a_star, self._offset)
+        s, P = level
         return damped_features(s, self._rates.update(s, stamp_ns * 1e-9), self.config.level), P
 
     def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:
@@ -182,6 +193,7 @@ class ControlStep:
         if self._last_imu_us is not None and t_us < self._last_imu_us - _CLOCK_RESET_US:
             self._view, self._version_seen = None, version
             self._rates.reset()
+            self._vertical.reset()
             self.supervisor.on_fcu_restart()
         if self._last_imu_us is None or t_us < self._last_imu_us:
             dt = _DEFAULT_DT_S
@@ -189,6 +201,8 @@ class ControlStep:
             dt = (t_us - self._last_imu_us) * 1e-6
         self._last_imu_us = t_us
         y = self._gravity(imu, attitude_q_enu_flu, dt)
+        if y is not None:
+            self._vertical.on_imu(imu.accel_flu_m_s2, y, dt)
         new_features = problem = None
         if version != self._version_seen and latest is not None:
             self._version_seen = version
@@ -213,6 +227,11 @@ class ControlStep:
             s = self.s_star
         gyro = np.asarray(imu.gyro_flu_rad_s, dtype=float)
         out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
+        if output == "hold":  # brake the vertical speed the frames left us with
+            g = self.config.controller
+            out = replace(out, thrust_n=hold_thrust_n(out.thrust_n, g.mass_kg, self._vertical.up_m_s,
+                                                      self.config.failsafe.hold_vertical_damping_1_s,
+                                                      g.gravity_m_s2, max(-float(y[2]), 0.2)))
         if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro.tolist()))):
             return None, ("nan_output", "non-finite controller input or output: nothing sent")
         self.counts[f"output_{output}"] += 1

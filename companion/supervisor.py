@@ -26,8 +26,9 @@ ACK alone is not enough (PX4 acknowledges OFFBOARD it then does not enter); afte
 an accepted ACK the supervisor asks for a heartbeat (``heartbeat`` request), and
 a heartbeat in another mode after that sends the mode request again.
 
-Output while streaming: ``control`` with fresh features; ``hold`` (level at
-hover thrust: eq. 56 with ``s = s*``) when the last frame was rejected, the
+Output while streaming: ``control`` with fresh features; ``hold`` (level, the
+weight carried and the vertical speed braked: eq. 56 with ``s = s*`` plus
+:func:`companion.vertical_speed.hold_thrust_n`) when the last frame was rejected, the
 features are older than ``stale_hold_s``, or the newest loop-latency measurement
 is above ``max_loop_latency_s`` (a setpoint that arrives that late steers a vehicle
 that has moved on); ``none`` when not streaming.
@@ -54,18 +55,22 @@ class StartupConfig:
 class FailsafeConfig:
     """Feature age (s) for hold-level and for stop + LAND; FCU timeout (s: heartbeats in the FC's
     clock, the link in wall time); the loop latency (s, FC clock: an IMU sample's trip to us plus
-    ours back, measured with TIMESYNC) above which we hold, and after ``stale_land_s`` of it land."""
+    ours back, measured with TIMESYNC) above which we hold, and after ``stale_land_s`` of it land;
+    the hold's vertical damping (1/s: braking m/s^2 per m/s of vertical speed, 0: none)."""
 
     stale_hold_s: float = 0.2
     stale_land_s: float = 2.0
     fcu_timeout_s: float = 3.0
     max_loop_latency_s: float = 0.04
+    hold_vertical_damping_1_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0 < self.stale_hold_s < self.stale_land_s or not self.fcu_timeout_s > 0:
             raise ValueError("need 0 < stale_hold_s < stale_land_s and fcu_timeout_s > 0")
         if not self.max_loop_latency_s >= 0:
             raise ValueError("max_loop_latency_s must be >= 0 (0: no latency failsafe)")
+        if not 0 <= self.hold_vertical_damping_1_s <= 20:
+            raise ValueError("hold_vertical_damping_1_s must be in 0-20 1/s (0: the hold does not brake)")
 
 
 class State(Enum):

@@ -27,6 +27,7 @@ from typing import Callable
 
 import numpy as np
 
+from companion.config import CompanionConfig
 from companion.control_step import ControlStep, ImuSample
 from companion.frames import frd_to_flu
 from companion.setpoints import RateCommand, TorqueCommand
@@ -61,10 +62,15 @@ def _request(plant: Plant, what: str) -> bool:
     return fc.request_land(quat).accepted
 
 
-def simulate(case: Case, progress: Callable[[float], None] | None = None, output_mode: str = "rates") -> Trajectory:
-    """Run ``case`` for its duration after the release; ``progress(sim_time_s)`` about once per sim second."""
+def simulate(case: Case, progress: Callable[[float], None] | None = None, output_mode: str = "rates",
+             camera_stall: tuple[float, float] | None = None, companion: CompanionConfig | None = None) -> Trajectory:
+    """Run ``case`` for its duration after the release; ``progress(sim_time_s)`` about once per sim second.
+
+    ``camera_stall = (start, length)`` (s, the start after the release): no frames for that long, as
+    the plant's ``SIM_CAM_STALL_S`` does; ``companion``: its config instead of the case's."""
     plant = Plant(plant_config_for(case))
-    control = ControlStep(companion_config_for(case, output_mode=output_mode))
+    control = ControlStep(companion or companion_config_for(case, output_mode=output_mode))
+    stall_start_us = None if camera_stall is None else int(round(camera_stall[0] * 1e6))
     camera, landmarks = case.camera, case.landmarks.array
     rng = np.random.default_rng(case.info.seed)
     latest: PointMeasurement | None = None
@@ -77,6 +83,9 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
     end_us = None
     while end_us is None or plant.time_us < end_us:
         now_us, now_s = plant.time_us, plant.time_s
+        if stall_start_us is not None and t0_us is not None and now_us - t0_us >= stall_start_us:
+            plant.stall_camera(camera_stall[1])
+            stall_start_us = None
         if plant.frame_due():
             pixels = camera.observe(landmarks, plant.state.position_m, plant.state.quat, case.sensing.noise_px, rng)
             if t0_us is not None:
@@ -141,4 +150,5 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
         frames_taken=taken,
         frames_dropped=dropped,
         diverged=diverged or not plant.fc.armed,
+        events=tuple(plant.fc.events),
     )

@@ -19,7 +19,8 @@ class Trajectory:
     bool; image_time_s (M,) and image_points (M, n, 2) normalized points of the
     frames used; s_star (4,); goal position (3,) and yaw; frames_taken,
     frames_dropped; diverged (the run was stopped: non-finite state, below
-    ground or beyond 1 km).
+    ground or beyond 1 km); events: the flight controller's messages in order (mode changes,
+    touchdown and its speed), where the run kept them.
     """
 
     time_s: np.ndarray
@@ -38,6 +39,7 @@ class Trajectory:
     frames_taken: int
     frames_dropped: int
     diverged: bool
+    events: tuple[str, ...] = ()
 
     @property
     def euler_rad(self) -> np.ndarray:

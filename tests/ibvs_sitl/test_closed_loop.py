@@ -67,3 +67,26 @@ def test_printed_spring_k10_oscillates_even_near_point_a(case1):
     late = run.time_s >= 20.0
     assert run.position_error_m[late].min() < 0.3
     assert np.ptp(run.position_m[late, 0]) > 0.15
+
+
+@pytest.mark.parametrize("damping_1_s, hits_hard", [(0.0, True), (2.0, False)])
+def test_a_long_camera_stall_in_a_fast_descent_is_braked_by_the_hold_not_flown_into_the_ground(damping_1_s, hits_hard):
+    """The review's "long-stall hold that hit the ground": the level mode descends at ~2 m/s 1 s after
+    the release; a hold that only carries the weight keeps that speed and touched down at 1.8 m/s in
+    OFFBOARD before its 2 s were up. With the vertical speed braked it lands by the FC's AUTO_LAND."""
+    from ibvs_sitl.case import load_case
+    from ibvs_sitl.run_configs import companion_config_for
+    from ibvs_sitl.shipped import configs_dir
+
+    case = load_case(configs_dir() / "cases" / "case1-level.toml")
+    case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=8.0))
+    config = companion_config_for(case)
+    config = dataclasses.replace(config, failsafe=dataclasses.replace(config.failsafe, hold_vertical_damping_1_s=damping_1_s))
+    run = simulate(case, camera_stall=(1.0, 15.0), companion=config)
+    touchdown = next(e for e in run.events if e.startswith("touchdown"))
+    speed = float(touchdown.split()[2])
+    landing_first = run.events.index("mode OFFBOARD -> AUTO_LAND") < run.events.index(touchdown)
+    if hits_hard:
+        assert speed > 1.5 and not landing_first, run.events
+    else:
+        assert speed <= 0.6 and landing_first, run.events
