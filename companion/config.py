@@ -143,15 +143,21 @@ class ClockConfig:
     """``lockstep = true``: before answering a step, wait up to ``frame_wait_s`` (wall) for the frame
     its CAMERA_TRIGGER announced, so a lockstep SITL run is deterministic. ``frame_stamps``: the
     camera stamps frames in the flight controller's clock (``fcu``, as sitl-plant does: the feature
-    age is IMU time - exposure) or in another clock (``receipt``: age from when the step saw it)."""
+    age is IMU time - exposure) or in another clock (``receipt``: age from when the step saw it).
+    ``control_rate_hz``: setpoints at most this often (Hz, FC clock; 0: one per IMU sample). The
+    streams are asked at it (unless ``[mavlink] stream_interval_us`` says otherwise), and samples
+    that come faster are not answered, except in lockstep, where every sample is."""
 
     lockstep: bool = False
     frame_wait_s: float = 0.5
     frame_stamps: Literal["fcu", "receipt"] = "fcu"
+    control_rate_hz: float = 0.0
 
     def __post_init__(self) -> None:
         if self.frame_stamps not in ("fcu", "receipt"):
             raise ValueError("frame_stamps must be fcu or receipt")
+        if not (self.control_rate_hz == 0 or 1 <= self.control_rate_hz <= 10_000):
+            raise ValueError("control_rate_hz must be 0 (every IMU sample) or 1-10000 Hz")
 
 
 @dataclass(frozen=True)

@@ -121,6 +121,7 @@ class Companion:
         self._given_up_us = -1
         self._answer = None
         self.repeated_samples = 0
+        self.skipped_samples = 0
         self.loop_latency_s: float | None = None
         self.flight_stack = ""
         self.setpoints_sent = 0
@@ -195,6 +196,11 @@ class Companion:
             # the FC sent this sample again (lockstep: it or our answer was lost): the same answer
             link.send_setpoint(imu.time_us, self._answer)
             self.repeated_samples += 1
+            return
+        rate = c.control_rate_hz
+        if (rate > 0 and not c.lockstep and self._answered_us is not None
+                and 0 <= imu.time_us - self._answered_us < 0.9e6 / rate):  # faster than the control rate
+            self.skipped_samples += 1
             return
         if imu.time_us < self.announced_stamp_us - 1_000_000:
             self.announced_stamp_us = -1  # the FC restarted: its old announcements mean nothing
@@ -313,7 +319,7 @@ class Companion:
             log_event(log, "endpoint_error", logging.ERROR, what="zenoh", reason=str(exc))
             return 3
         try:
-            link = MavlinkFcuLink(c.mavlink, Tlog(tlog_path) if tlog_path else None)
+            link = MavlinkFcuLink(c.mavlink, Tlog(tlog_path) if tlog_path else None, c.clock.control_rate_hz)
         except Exception as exc:
             session.close()
             log_event(log, "endpoint_error", logging.ERROR, what="mavlink", reason=str(exc))
@@ -339,7 +345,7 @@ class Companion:
                   **{f"bad_{k}": v for k, v in self.once.counts.items()},
                   thrust_saturations=m.thrust_saturations, torque_saturations=m.torque_saturations,
                   loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4),
-                  repeated_imu_samples=self.repeated_samples)
+                  repeated_imu_samples=self.repeated_samples, skipped_imu_samples=self.skipped_samples)
 
 
 # ---- command line ------------------------------------------------------------------------------

@@ -135,9 +135,10 @@ class FcuLink(Protocol):
 class MavlinkFcuLink:
     """:class:`FcuLink` over any pymavlink URL (UDP, TCP, serial), optionally signed."""
 
-    def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None):
+    def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None, control_rate_hz: float = 0.0):
         self.config = config
         self.tlog = tlog
+        self.control_rate_hz = control_rate_hz
         self.stack: FlightStack = STACKS.get(config.autopilot, PX4)
         self.stack_known = config.autopilot != "auto"
         self.signing = signing_of(config.signing_key_file, config.signing_state_file, config.signing_unsigned, "companion")
@@ -171,7 +172,9 @@ class MavlinkFcuLink:
     def send_request(self, request: str) -> None:
         c = self.config
         if request == "streams":
-            interval = self.stack.stream_interval_us if c.stream_interval_us < 0 else c.stream_interval_us
+            interval = c.stream_interval_us
+            if interval < 0:  # the control rate's, else what the flight stack needs asked
+                interval = round(1e6 / self.control_rate_hz) if self.control_rate_hz > 0 else self.stack.stream_interval_us
             for message in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) if interval > 0 else ():
                 self.link.mav.command_long_send(c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                 message, interval, 0, 0, 0, 0, 0)

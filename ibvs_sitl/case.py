@@ -11,6 +11,7 @@ relative to the file) loads that case first and overrides it key by key.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
 
-__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures"]
+__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate"]
 
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "controller", "level", "timing")
 
@@ -50,14 +51,28 @@ class CaseInfo:
 
 @dataclass(frozen=True)
 class Timing:
-    """Control and physics period (s, whole ms: the plant's step), telemetry decimation (steps)."""
+    """Physics period (s, whole ms: the plant's step and its flight controller's rate loop), the
+    companion's setpoint rate (Hz; 0: every physics step, the paper's 1 kHz; else a whole divisor of
+    the physics rate: the plant streams HIGHRES_IMU at it and lockstep exchanges at it), telemetry
+    decimation (steps)."""
 
     control_period_s: float = 0.001
+    control_rate_hz: float = 0.0
     record_every: int = 10
 
     def __post_init__(self) -> None:
         if not self.control_period_s > 0 or self.record_every < 1:
             raise ValueError("control_period_s > 0, record_every >= 1")
+        rate = self.control_rate_hz
+        if rate and not (rate > 0 and abs(self.control_steps * self.control_period_s * rate - 1.0) < 1e-6):
+            raise ValueError(f"control_rate_hz must be 0 or the physics rate {1 / self.control_period_s:g} Hz over a whole number")
+
+    @property
+    def control_steps(self) -> int:
+        """Physics steps per setpoint."""
+        if not self.control_rate_hz:
+            return 1
+        return max(1, round(1.0 / (self.control_rate_hz * self.control_period_s)))
 
 
 @dataclass(frozen=True)
@@ -130,3 +145,13 @@ def case_from_dict(data: dict, source: str = "") -> Case:
 def load_case(path: str | Path) -> Case:
     """Load and validate a case file (following ``[case] base``)."""
     return case_from_dict(load_toml_with_base(path, "case"), str(path))
+
+
+def with_control_rate(case: Case, control_rate_hz: float) -> Case:
+    """``case`` with the companion's setpoints at ``control_rate_hz`` (Hz; raises ConfigError if it does
+    not divide the physics rate)."""
+    try:
+        timing = dataclasses.replace(case.timing, control_rate_hz=float(control_rate_hz))
+    except ValueError as exc:
+        raise ConfigError(f"control rate {control_rate_hz:g} Hz: {exc}") from exc
+    return dataclasses.replace(case, timing=timing)

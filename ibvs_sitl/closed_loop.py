@@ -1,7 +1,8 @@
 """In-process closed loop: the plant's core and the daemon's control step, stepped together, no I/O.
 
-The same objects the two processes run, in one loop at the case's control
-period (1 ms):
+The same objects the two processes run, in one loop at the case's physics
+period (1 ms), the companion stepped at its control rate (``[timing]
+control_rate_hz``, every step by default):
 
 * the plant (:class:`sitl_plant.plant.Plant`): rigid body, mixer, IMU, ground,
   and its emulated flight controller with the offboard rules and the rate loop;
@@ -71,6 +72,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
     plant = Plant(plant_config_for(case))
     control = ControlStep(companion or companion_config_for(case, output_mode=output_mode))
     stall_start_us = None if camera_stall is None else int(round(camera_stall[0] * 1e6))
+    control_steps = case.timing.control_steps
     camera, landmarks = case.camera, case.landmarks.array
     rng = np.random.default_rng(case.info.seed)
     latest: PointMeasurement | None = None
@@ -95,17 +97,18 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             else:
                 rejected = True
                 dropped += t0_us is not None
-        # an in-process FC never goes silent; its "heartbeat" every step tells its mode and armed state
-        control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD, plant.fc.armed)
-        imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
-        result = control.step(imu, plant.reported_quat, latest, rejected, version)
-        for what in result.requests:
-            control.supervisor.on_ack(what, _request(plant, what), now_s)
-        if result.new_features is not None and t0_us is not None:
-            img_t.append((now_us - t0_us) * 1e-6)
-            img_pts.append(result.new_features.points)
-        if result.command is not None:
-            plant.fc.on_setpoint(_setpoint(result.command), now_s)
+        if plant.k % control_steps == 0:  # the companion's step at the control rate; the FC holds its setpoint between
+            # an in-process FC never goes silent; its "heartbeat" every step tells its mode and armed state
+            control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD, plant.fc.armed)
+            imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
+            result = control.step(imu, plant.reported_quat, latest, rejected, version)
+            for what in result.requests:
+                control.supervisor.on_ack(what, _request(plant, what), now_s)
+            if result.new_features is not None and t0_us is not None:
+                img_t.append((now_us - t0_us) * 1e-6)
+                img_pts.append(result.new_features.points)
+            if result.command is not None:
+                plant.fc.on_setpoint(_setpoint(result.command), now_s)
         saturated_before = plant.saturated_steps
         plant.advance()
         if t0_us is None:

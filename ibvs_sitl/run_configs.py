@@ -26,8 +26,12 @@ __all__ = ["plant_config_for", "companion_config_for"]
 def plant_config_for(case: Case, base: Path = SITL_PLANT, realtime: bool = False) -> PlantConfig:
     """The plant config of ``case``: ``base`` with the case's world, start pose, name and seed."""
     config = with_world(load_plant_config(base), case.world, Scenario(case.info.name, case.info.seed))
-    return dc.replace(config, clock=dc.replace(config.clock, step_s=case.timing.control_period_s,
-                                               mode="realtime" if realtime else config.clock.mode))
+    timing = case.timing
+    telemetry = config.telemetry
+    if timing.control_rate_hz:  # the companion answers each HIGHRES_IMU: stream it at the control rate
+        telemetry = dc.replace(telemetry, imu_rate_hz=timing.control_rate_hz)
+    return dc.replace(config, telemetry=telemetry, clock=dc.replace(config.clock, step_s=timing.control_period_s,
+                                                                    mode="realtime" if realtime else config.clock.mode))
 
 
 def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: str = "rates",
@@ -46,5 +50,5 @@ def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: s
         controller=case.controller,
         level=case.level,
         output=dc.replace(config.output, mode=output_mode),
-        clock=dc.replace(config.clock, lockstep=not realtime),
+        clock=dc.replace(config.clock, lockstep=not realtime, control_rate_hz=case.timing.control_rate_hz),
     )

@@ -213,3 +213,15 @@ def test_an_imu_rate_beyond_any_gyros_range_is_refused_counted_and_sends_nothing
     assert all(abs(sp.body_roll_rate) < 1e3 for sp in fcu.setpoints())
     out = proc.output()
     assert out.count("HIGHRES_IMU out of range") == 1 and proc.popen.poll() is None  # logged once, counted
+
+
+@pytest.mark.parametrize("companion_vs_peers", [{"IBVS_CLOCK_CONTROL_RATE_HZ": "100.0"}], indirect=True)
+def test_a_control_rate_below_the_imu_rate_answers_every_other_sample_and_asks_the_streams_at_it(companion_vs_peers):
+    fcu, proc, _ = companion_vs_peers  # the FCU streams at 200 Hz
+    _stream_until_setpoints(fcu, 100)
+    stamps = [sp.time_boot_ms for sp in fcu.setpoints()]
+    assert len(stamps) >= 100, proc.output()
+    assert set(np.diff(stamps).tolist()) == {10}
+    asks = {(int(m.param1), int(m.param2)) for m in fcu.received
+            if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert asks == {(mav.MAVLINK_MSG_ID_HIGHRES_IMU, 10000), (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10000)}

@@ -66,3 +66,18 @@ def test_case1_level_mode_with_realistic_drag_through_ibvs_sitl(tmp_path):
     assert summary["controller"] == "level" and summary["converged"]
     assert summary["convergence_time_s"] <= 15.0
     assert summary["residual_p2p_m"] <= 0.01
+
+
+def test_case1_at_250_hz_setpoints_converges_with_lockstep_exchanges_at_that_rate(tmp_path):
+    """Physics and the FC's rate loop at 1 kHz, HIGHRES_IMU and the companion's answers at 250 Hz."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--control-rate", "250", "--json",
+                           "--duration", "20", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
+    assert summary["final_yaw_error_rad"] <= 0.02
+    assert 4500 <= summary["setpoints_received"] <= 5500  # 250 Hz for 20 s, not 1 kHz
