@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
+import queue
 import shutil
 import subprocess
 import sys
@@ -37,10 +39,17 @@ CLAIMS = {
 }
 
 
-def _run_one(case: Path, out: Path, duration_s: float | None) -> dict:
+def _run_one(case: Path, out: Path, duration_s: float | None, cpus: queue.Queue, control_rate_hz: float | None) -> dict:
+    """One ``ibvs-sitl run`` on a CPU of its own (taken from ``cpus`` and given back)."""
     extra = [] if duration_s is None else ["--duration", str(duration_s)]
-    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(case), "--json", "--no-progress",
-                           "--out", str(out), *extra], capture_output=True, text=True)
+    if control_rate_hz is not None:
+        extra += ["--control-rate", str(control_rate_hz)]
+    cpu = cpus.get()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(case), "--json", "--no-progress",
+                               "--out", str(out), "--cpu", str(cpu), *extra], capture_output=True, text=True)
+    finally:
+        cpus.put(cpu)
     if proc.returncode != 0:
         return {"case": case.stem, "error": proc.stderr.strip().splitlines()[-12:]}
     summary = json.loads(proc.stdout)
@@ -206,14 +215,19 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
     report.write_text("\n".join(lines) + "\n" + notes)
 
 
-def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: float | None = None) -> int:
-    """Run ``cases`` (default: Cases 1-7 and case1-level) ``jobs`` at a time; write ``report``.
-    Exit 0 if all ran."""
+def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: float | None = None,
+              control_rate_hz: float | None = None) -> int:
+    """Run ``cases`` (default: Cases 1-7 and case1-level) ``jobs`` at a time, each pair of processes
+    on a CPU of its own while there are enough; write ``report``. Exit 0 if all ran."""
     shipped = configs_dir() / "cases"
     paths = [Path(c) for c in cases] or [*sorted(shipped.glob("case[1-7].toml")), shipped / "case1-level.toml"]
     out.mkdir(parents=True, exist_ok=True)
+    usable = sorted(os.sched_getaffinity(0))
+    cpus: queue.Queue = queue.Queue()
+    for i in range(max(1, jobs)):
+        cpus.put(usable[-1 - i % len(usable)])
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        futures = {p.stem: pool.submit(_run_one, p, out, duration_s) for p in paths}
+        futures = {p.stem: pool.submit(_run_one, p, out, duration_s, cpus, control_rate_hz) for p in paths}
         results = {}
         for name, future in futures.items():
             results[name] = future.result()

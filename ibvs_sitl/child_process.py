@@ -32,13 +32,20 @@ class ChildFailed(RuntimeError):
 
 
 class ChildProcess:
-    """``args`` started in a session of its own, stdout and stderr into ``log_path``."""
+    """``args`` started in a session of its own, stdout and stderr into ``log_path``; ``cpus``: the
+    CPUs it may run on (set as it starts, before its interpreter has started a thread)."""
 
-    def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None):
+    def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None,
+                 cpus: set[int] | None = None):
         self.name, self.args, self.log_path = name, args, Path(log_path)
         self._log = open(self.log_path, "wb")
         self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd,
                                       env={**_inherited_env(), **(env or {})}, start_new_session=True)
+        if cpus:
+            try:
+                os.sched_setaffinity(self.popen.pid, cpus)
+            except OSError:  # not allowed here (or gone already): it runs where the OS puts it
+                pass
 
     def output(self) -> str:
         return self.log_path.read_text(errors="replace")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import json
+import os
 import shutil
 import socket
 import sys
@@ -42,10 +43,10 @@ import numpy as np
 
 from companion import topics
 from companion.image_wire import FrameError, decode_frame
-from companion.tomlconfig import to_toml
+from companion.tomlconfig import ConfigError, to_toml
 from companion.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
-from ibvs_sitl.case import Case, load_case
+from ibvs_sitl.case import Case, load_case, with_control_rate
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
@@ -62,7 +63,9 @@ _START_TIMEOUT_S = 90.0
 
 @dataclass(frozen=True)
 class SitlOptions:
-    """How to run: output mode, duration override (s), real-time clock, Zenoh router, ground-station
+    """How to run: output mode, duration override (s), control rate override (Hz), the CPU both
+    lockstep processes run on (None: the last one this process may use; -1: wherever the OS puts
+    them; lockstep's two processes take turns, so one CPU spares them cross-CPU wake-ups), real-time clock, Zenoh router, ground-station
     links of the plant (pymavlink URLs), the processes' log level, the flight stack the plant plays
     (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), a real ArduCopter SITL
     binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), configs."""
@@ -76,6 +79,8 @@ class SitlOptions:
     flight_stack: str = "px4"
     ardupilot_bin: Path | None = None
     ardupilot_truth_attitude: bool = False
+    control_rate_hz: float | None = None
+    cpu: int | None = None
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
@@ -243,10 +248,24 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     return summary
 
 
+def _placement(options: SitlOptions) -> set[int] | None:
+    """The CPUs of a run's plant and companion (see :class:`SitlOptions`); None: no placement."""
+    if options.realtime or options.ardupilot_bin is not None or options.cpu == -1:
+        return None
+    usable = sorted(os.sched_getaffinity(0))
+    if options.cpu is not None:
+        if options.cpu not in usable:
+            raise ConfigError(f"--cpu {options.cpu}: this process may use CPUs {usable}")
+        return {options.cpu}
+    return {usable[-1]} if len(usable) > 1 else None
+
+
 def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
              progress: Callable[[float, float, float], None] | None = None) -> tuple[dict, Path]:
     """Fly ``case_path`` with two processes; returns (summary, run folder). Raises ChildFailed."""
     case = load_case(case_path)
+    if options.control_rate_hz is not None:
+        case = with_control_rate(case, options.control_rate_hz)
     duration = options.duration_s if options.duration_s is not None else case.info.duration_s
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"
@@ -296,7 +315,8 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     try:
         with open_session(**observer_conf) as session:
             obs = observe(session, namespace, plant.frames.encoding)
-            children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}))
+            cpus = _placement(options)
+            children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}, cpus=cpus))
             if ardupilot_args is not None:  # the plant steps only when ArduPilot sends servo packets
                 time.sleep(1.0)
                 children.append(ChildProcess("arducopter", ardupilot_args, folder / "ardupilot.log", {}, folder / "ardupilot"))
@@ -307,7 +327,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
                     raise ChildFailed("sitl-plant", None, f"no truth on Zenoh within {_START_TIMEOUT_S:g} s\n"
                                       + "\n".join(child.tail() for child in children))
                 time.sleep(0.02)
-            children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log"))
+            children.append(ChildProcess("ibvs-companion", companion_args, folder / "companion.log", cpus=cpus))
             try:
                 t0, wall = wait_for_run(obs, duration, started, check, progress)
             except ChildFailed as exc:
