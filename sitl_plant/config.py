@@ -33,20 +33,22 @@ __all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "
 
 @dataclass(frozen=True)
 class Telemetry:
-    """Stream rates (Hz, sim time) of a link. ATTITUDE, ATTITUDE_QUATERNION and HIGHRES_IMU go at
-    ``imu_rate_hz``; LOCAL_POSITION_NED and GLOBAL_POSITION_INT at ``position_rate_hz``; SYS_STATUS,
+    """Stream rates (Hz, sim time) of a link. ATTITUDE_QUATERNION and HIGHRES_IMU go at
+    ``imu_rate_hz``, ATTITUDE (Euler angles: for ground stations; a companion closes its loop on
+    the other two) at ``attitude_rate_hz``, capped at the IMU rate; LOCAL_POSITION_NED and GLOBAL_POSITION_INT at ``position_rate_hz``; SYS_STATUS,
     EXTENDED_SYS_STATE and GPS_RAW_INT at ``status_rate_hz``; HEARTBEAT, SYSTEM_TIME, TIMESYNC and
     HOME_POSITION at ``heartbeat_rate_hz``. ``[telemetry]`` is the onboard links' (the companion
     closes its loop on HIGHRES_IMU), ``[gcs_telemetry]`` the ground-station links'. A client's
     SET_MESSAGE_INTERVAL changes one message on its own link."""
 
     imu_rate_hz: float = 1000.0
+    attitude_rate_hz: float = 100.0
     position_rate_hz: float = 50.0
     status_rate_hz: float = 2.0
     heartbeat_rate_hz: float = 1.0
 
     def __post_init__(self) -> None:
-        if min(self.imu_rate_hz, self.position_rate_hz, self.status_rate_hz, self.heartbeat_rate_hz) <= 0:
+        if min(self.imu_rate_hz, self.attitude_rate_hz, self.position_rate_hz, self.status_rate_hz, self.heartbeat_rate_hz) <= 0:
             raise ValueError("rates must be > 0")
 
 
@@ -55,6 +57,7 @@ class GcsTelemetry(Telemetry):
     """A ground station's rates: ~100 messages/s in all (PX4 sends its GCS link ~20 Hz attitude)."""
 
     imu_rate_hz: float = 20.0
+    attitude_rate_hz: float = 20.0
     position_rate_hz: float = 10.0
     status_rate_hz: float = 1.0
 

@@ -88,7 +88,7 @@ _SELF = (1, mav.MAV_COMP_ID_AUTOPILOT1)
 STREAMS = (
     ("HEARTBEAT", "heartbeat"), ("SYSTEM_TIME", "heartbeat"), ("TIMESYNC", "heartbeat"), ("HOME_POSITION", "heartbeat"),
     ("SYS_STATUS", "status"), ("EXTENDED_SYS_STATE", "status"), ("GPS_RAW_INT", "status"),
-    ("ATTITUDE", "imu"), ("ATTITUDE_QUATERNION", "imu"), ("HIGHRES_IMU", "imu"),
+    ("ATTITUDE", "attitude"), ("ATTITUDE_QUATERNION", "imu"), ("HIGHRES_IMU", "imu"),
     ("LOCAL_POSITION_NED", "position"), ("GLOBAL_POSITION_INT", "position"),
 )
 """The streamed messages in the order a step sends them, each with its ``Telemetry`` rate group."""
@@ -145,13 +145,19 @@ class Link:
     def open(cls, url: str, role: str, rates: Telemetry, step_s: float, signing: Signing | None,
              streams_unasked: bool = True) -> "Link":
         """``streams_unasked`` False: only HEARTBEAT until a client asks (ArduPilot's way)."""
-        every = {name: _steps(getattr(rates, f"{group}_rate_hz"), step_s) if streams_unasked or name == "HEARTBEAT" else 0
-                 for name, group in STREAMS}
+        every = {name: _default_every(rates, step_s, name) if streams_unasked or name == "HEARTBEAT" else 0
+                 for name, _ in STREAMS}
         return cls(open_link(url, *_SELF, signing), role, every)
 
     def defaults(self, rates: Telemetry, step_s: float, name: str) -> int:
-        group = dict(STREAMS)[name]
-        return _steps(getattr(rates, f"{group}_rate_hz"), step_s)
+        return _default_every(rates, step_s, name)
+
+
+def _default_every(rates: Telemetry, step_s: float, name: str) -> int:
+    """Steps between two ``name`` messages at the link's ``rates`` (ATTITUDE at most at the IMU rate)."""
+    group = dict(STREAMS)[name]
+    rate = getattr(rates, f"{group}_rate_hz")
+    return _steps(min(rate, rates.imu_rate_hz) if group == "attitude" else rate, step_s)
 
 
 def _steps(rate_hz: float, step_s: float) -> int:

@@ -75,10 +75,9 @@ def test_stream_rates_in_realtime_match_the_configuration(plant):
         if stamp is not None:
             first.setdefault(kind, stamp)
             last[kind] = stamp
-    attitude_hz = (counts["ATTITUDE"] - 1) / ((last["ATTITUDE"] - first["ATTITUDE"]) / 1000.0)
-    wall_attitude_hz = counts["ATTITUDE"] / 3.0
-    assert attitude_hz == pytest.approx(1000.0, rel=0.10)
-    assert wall_attitude_hz == pytest.approx(1000.0, rel=0.10)
+    quaternion_hz = (counts["ATTITUDE_QUATERNION"] - 1) / ((last["ATTITUDE_QUATERNION"] - first["ATTITUDE_QUATERNION"]) / 1000.0)
+    assert quaternion_hz == pytest.approx(1000.0, rel=0.10)  # sim time paced by the wall clock
+    assert counts["ATTITUDE"] / 3.0 == pytest.approx(100.0, rel=0.10)  # Euler angles for ground stations
     assert counts["HIGHRES_IMU"] / 3.0 == pytest.approx(1000.0, rel=0.10)
     assert counts["ATTITUDE_QUATERNION"] / 3.0 == pytest.approx(1000.0, rel=0.10)
     assert counts["LOCAL_POSITION_NED"] / 3.0 >= 45.0
