@@ -112,7 +112,7 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     Uses the exact exponential map, so a constant rate about one axis is
     integrated without error; the result is renormalised.
     """
-    wx, wy, wz = (float(v) for v in omega_flu)
+    wx, wy, wz = omega_flu.tolist() if isinstance(omega_flu, np.ndarray) else (float(v) for v in omega_flu)
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     angle = rate * dt_s
     if angle < 1e-12:
@@ -120,7 +120,7 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     else:
         sin_half = math.sin(0.5 * angle) / rate
         dw, dx, dy, dz = math.cos(0.5 * angle), sin_half * wx, sin_half * wy, sin_half * wz
-    pw, px, py, pz = (float(v) for v in q)
+    pw, px, py, pz = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
     w = pw * dw - px * dx - py * dy - pz * dz
     x = pw * dx + px * dw + py * dz - pz * dy
     y = pw * dy - px * dz + py * dw + pz * dx

@@ -9,6 +9,7 @@ one-step jolt reads as full scale, not as 40 g.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,11 +46,19 @@ class Imu:
 
     def sample(self, omega_flu_rad_s: np.ndarray, specific_force_flu_m_s2: np.ndarray) -> ImuSample:
         n = self.noise
-        gyro = np.asarray(omega_flu_rad_s, dtype=float) + np.asarray(n.gyro_bias_rad_s)
-        accel = np.asarray(specific_force_flu_m_s2, dtype=float).copy()
+        gyro = [w + b for w, b in zip(_floats(omega_flu_rad_s), n.gyro_bias_rad_s)]
+        accel = _floats(specific_force_flu_m_s2)
         if n.gyro_rad_s > 0:
-            gyro = gyro + self._rng.normal(0.0, n.gyro_rad_s, 3)
+            gyro = [g + e for g, e in zip(gyro, self._rng.normal(0.0, n.gyro_rad_s, 3).tolist())]
         if n.accel_m_s2 > 0:
-            accel = accel + self._rng.normal(0.0, n.accel_m_s2, 3)
-        return ImuSample(np.clip(gyro, -GYRO_FULL_SCALE_RAD_S, GYRO_FULL_SCALE_RAD_S),
-                         np.clip(accel, -ACCEL_FULL_SCALE_M_S2, ACCEL_FULL_SCALE_M_S2))
+            accel = [a + e for a, e in zip(accel, self._rng.normal(0.0, n.accel_m_s2, 3).tolist())]
+        return ImuSample(_saturated(gyro, GYRO_FULL_SCALE_RAD_S), _saturated(accel, ACCEL_FULL_SCALE_M_S2))
+
+
+def _floats(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
+
+
+def _saturated(v: list[float], full_scale: float) -> np.ndarray:
+    """``v`` clipped to +-full_scale (NaN stays NaN, as np.clip leaves it), plain floats: np.clip costs 3 us."""
+    return np.array([x if -full_scale <= x <= full_scale or x != x else math.copysign(full_scale, x) for x in v])

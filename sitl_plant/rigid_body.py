@@ -100,20 +100,22 @@ def step(
     ux = _implicit_quadratic_drag(r00 * px + r10 * py + r20 * pz, beta)
     uy = _implicit_quadratic_drag(r01 * px + r11 * py + r21 * pz, beta)
     uz = _implicit_quadratic_drag(r02 * px + r12 * py + r22 * pz, beta)
-    velocity = np.array([r00 * ux + r01 * uy + r02 * uz, r10 * ux + r11 * uy + r12 * uz, r20 * ux + r21 * uy + r22 * uz])
-    position = state.position_m + 0.5 * dt_s * (state.velocity_m_s + velocity)
+    nvx, nvy, nvz = r00 * ux + r01 * uy + r02 * uz, r10 * ux + r11 * uy + r12 * uz, r20 * ux + r21 * uy + r22 * uz
+    x, y, z = state.position_m.tolist()
+    h = 0.5 * dt_s
+    position = np.array([x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz)])
 
     wx, wy, wz = state.omega_rad_s.tolist()
     ix, iy, iz = params.inertia_kg_m2
-    tx, ty, tz = (float(v) for v in torque_nm)
+    tx, ty, tz = torque_nm.tolist() if isinstance(torque_nm, np.ndarray) else (float(v) for v in torque_nm)
     # w x (I w), the gyroscopic torque; then implicit rotational drag per axis
     gx, gy, gz = wy * iz * wz - wz * iy * wy, wz * ix * wx - wx * iz * wz, wx * iy * wy - wy * ix * wx
     d2 = dt_s * params.d2_kg_m2
-    omega = np.array([_implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, d2 / ix),
-                      _implicit_quadratic_drag(wy + dt_s * (ty - gy) / iy, d2 / iy),
-                      _implicit_quadratic_drag(wz + dt_s * (tz - gz) / iz, d2 / iz)])
-    quat = quat_integrate(state.quat, 0.5 * (state.omega_rad_s + omega), dt_s)
-    return RigidBodyState(position, velocity, quat, omega)
+    nwx = _implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, d2 / ix)
+    nwy = _implicit_quadratic_drag(wy + dt_s * (ty - gy) / iy, d2 / iy)
+    nwz = _implicit_quadratic_drag(wz + dt_s * (tz - gz) / iz, d2 / iz)
+    quat = quat_integrate(state.quat, (0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz)), dt_s)
+    return RigidBodyState(position, np.array([nvx, nvy, nvz]), quat, np.array([nwx, nwy, nwz]))
 
 
 def specific_force(

@@ -156,3 +156,51 @@ def test_imu_saturates_at_a_mems_full_scale_as_a_touchdown_jolt_would_read():
     assert jolt.accel_m_s2[2] == ACCEL_FULL_SCALE_M_S2
     # and full scale is a reading the companion accepts (its range check refuses only the impossible)
     assert GYRO_FULL_SCALE_RAD_S < GYRO_RANGE_RAD_S and ACCEL_FULL_SCALE_M_S2 < ACCEL_RANGE_M_S2
+
+
+def test_the_plain_float_imu_equals_its_numpy_reference():
+    """The IMU's sample is plain-float arithmetic for speed; numpy's add and clip give the same bits."""
+    from sitl_plant.imu import ACCEL_FULL_SCALE_M_S2, GYRO_FULL_SCALE_RAD_S
+
+    noise = ImuNoise(gyro_rad_s=0.02, accel_m_s2=0.3, gyro_bias_rad_s=(0.01, -0.02, 0.003))
+    imu, rng, draws = Imu(noise, seed=9), np.random.default_rng(9), np.random.default_rng(3)
+    for _ in range(500):
+        omega, force = draws.normal(0, 20, 3), draws.normal(0, 100, 3)
+        got = imu.sample(omega, force)
+        gyro = np.clip(omega + np.asarray(noise.gyro_bias_rad_s) + rng.normal(0, 0.02, 3), -GYRO_FULL_SCALE_RAD_S, GYRO_FULL_SCALE_RAD_S)
+        accel = np.clip(force + rng.normal(0, 0.3, 3), -ACCEL_FULL_SCALE_M_S2, ACCEL_FULL_SCALE_M_S2)
+        np.testing.assert_array_equal(got.gyro_rad_s, gyro)
+        np.testing.assert_array_equal(got.accel_m_s2, accel)
+    nan = Imu().sample(np.array([np.nan, np.inf, -np.inf]), np.zeros(3)).gyro_rad_s
+    assert np.isnan(nan[0]) and nan[1:].tolist() == [GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S]
+
+
+def _numpy_reference_step(state, params, thrust, torque, dt):
+    """The rigid-body step written with numpy 3-vectors and R(q): what the plain-float step computes."""
+    R, m, g = quat_to_matrix(state.quat), params.mass_kg, params.gravity_m_s2
+    predicted = state.velocity_m_s + dt * (R[:, 2] * thrust / m - np.array([0.0, 0.0, g]))
+    beta = dt * params.d1_kg_m / m
+
+    def implicit(c, b):
+        return np.sign(c) * (np.sqrt(1 + 4 * b * np.abs(c)) - 1) / (2 * b) if np.all(b > 0) else c
+
+    velocity = R @ implicit(R.T @ predicted, beta)
+    position = state.position_m + 0.5 * dt * (state.velocity_m_s + velocity)
+    inertia = np.asarray(params.inertia_kg_m2)
+    w = state.omega_rad_s
+    omega = implicit(w + dt * (np.asarray(torque) - np.cross(w, inertia * w)) / inertia, dt * params.d2_kg_m2 / inertia)
+    from companion.frames import quat_integrate
+
+    return position, velocity, quat_integrate(state.quat, 0.5 * (w + omega), dt), omega
+
+
+def test_the_plain_float_step_equals_its_numpy_reference():
+    rng, params = np.random.default_rng(2), RigidBodyParams()
+    for _ in range(300):
+        state = RigidBodyState(rng.normal(0, 3, 3), rng.normal(0, 2, 3), quat_from_euler(*rng.uniform(-1, 1, 3)),
+                               rng.normal(0, 3, 3))
+        thrust, torque = float(rng.uniform(0, 20)), rng.normal(0, 0.05, 3)
+        got = step(state, params, thrust, torque, 1e-3)
+        for a, b in zip((got.position_m, got.velocity_m_s, got.quat, got.omega_rad_s),
+                        _numpy_reference_step(state, params, thrust, torque, 1e-3)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
