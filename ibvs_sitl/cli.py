@@ -8,7 +8,10 @@ stderr (sim time, real-time factor), prints a summary table (``--json``: one
 JSON object on stdout) and writes ``runs/<case>-<mode>-<UTC time>/`` with
 ``telemetry.npz``, ``summary.json``, ``figure.png`` and both processes' logs.
 ``--in-process`` runs the same case in one process without I/O (fast; for
-sweeps). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes a
+spot checks). ``ibvs-sitl sweep [CASE] --runs N`` flies Monte-Carlo variations of a case in
+process on every CPU (noise seeds, start positions, gains: a CSV and a summary plot). ``--control-rate
+HZ`` sets the companion's setpoint rate (physics and the flight controller stay at 1 kHz); lockstep
+runs put both processes on one CPU (``--cpu``). ``ibvs-sitl batch [CASES...]`` runs cases in parallel and writes a
 reproduction report (``<out>/reproduction.md``). ``ibvs-sitl soak [CASE]
 --minutes N`` keeps both processes flying on the real-time clock and samples
 their memory, descriptors, threads and CPU every 10 s (exit 1 if memory is not
@@ -35,7 +38,7 @@ from pathlib import Path
 from companion import __version__
 from companion.mavlink_url import check_url
 from companion.tomlconfig import ConfigError
-from ibvs_sitl.case import load_case
+from ibvs_sitl.case import load_case, with_control_rate
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
 from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
@@ -60,8 +63,11 @@ def format_table(summary: dict) -> str:
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
 
 
-def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool) -> tuple[dict, Path]:
+def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool,
+                control_rate_hz: float | None = None) -> tuple[dict, Path]:
     case = load_case(case_path)
+    if control_rate_hz is not None:
+        case = with_control_rate(case, control_rate_hz)
     if duration is not None:
         case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
     bar = Progress(case.info.name, case.info.duration_s, show)
@@ -96,6 +102,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
     run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    run.add_argument("--control-rate", type=float, metavar="HZ",
+                     help="the companion's setpoint rate (e.g. 250; physics and the FC's rate loop stay at 1 kHz; "
+                          "default: the case's, 1 kHz)")
+    run.add_argument("--cpu", type=int, metavar="N",
+                     help="the CPU both lockstep processes run on (default: the last usable one; -1: no placement)")
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
@@ -118,6 +129,7 @@ def _parser() -> argparse.ArgumentParser:
     batch.add_argument("--out", default="runs", help="folder for the runs (default: runs/)")
     batch.add_argument("--report", help="report file (default: <out>/reproduction.md)")
     batch.add_argument("--duration", type=float, help="sim seconds per run (default: each case's)")
+    batch.add_argument("--control-rate", type=float, metavar="HZ", help="every run's setpoint rate (default: each case's)")
     rec = sub.add_parser("record", help="the recorder of a run across containers (docker/compose.yaml)")
     rec.add_argument("case", help="a shipped case's name or a case file")
     rec.add_argument("dir", help="the run folder")
@@ -134,9 +146,40 @@ def _parser() -> argparse.ArgumentParser:
     soak.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
     soak.add_argument("--out", default="runs", help="folder for the soak folder (default: runs/)")
     sub.add_parser("cases", help="list the shipped cases")
+    sweep = sub.add_parser("sweep", help="Monte-Carlo runs of a case in process on every CPU: a CSV and a summary plot")
+    sweep.add_argument("case", nargs="?", default="case6", help="a shipped case's name or a case file (default: case6)")
+    sweep.add_argument("--runs", type=int, default=100, help="how many runs (default 100)")
+    sweep.add_argument("--seed", type=int, default=0, help="run i draws its noise and variations from seed + i (default 0)")
+    sweep.add_argument("--start-jitter", type=float, default=0.0, metavar="M",
+                       help="move each start by up to this much in world x and y (m, uniform; default 0)")
+    sweep.add_argument("--gain-jitter", type=float, default=0.0, metavar="F",
+                       help="scale the spring and damping gains by 1 +- F (uniform; default 0)")
+    sweep.add_argument("--jobs", type=int, help="worker processes (default: one per usable CPU)")
+    sweep.add_argument("--out", default="runs", help="folder for the sweep folder (default: runs/)")
+    sweep.add_argument("--no-progress", action="store_true", help="hide the progress output")
     init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
     init.add_argument("dir", help="folder to create")
     return parser
+
+
+def _sweep(args, parser) -> int:
+    from ibvs_sitl.sweep import SweepSpec, sweep
+
+    try:
+        spec = SweepSpec(args.runs, args.seed, args.start_jitter, args.gain_jitter)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.jobs is not None and args.jobs < 1:
+        parser.error("--jobs must be >= 1")
+    case_path = resolve_case(args.case)
+    bar = Progress(Path(case_path).stem, spec.runs, not args.no_progress, unit="runs")
+    try:
+        summary, folder = sweep(case_path, spec, Path(args.out), args.jobs, lambda done, total: bar.update(done))
+    finally:
+        bar.close()
+    print(format_table(summary))
+    print(f"\nwrote {folder}/results.csv and summary.png")
+    return 0
 
 
 def _list_cases() -> int:
@@ -195,23 +238,27 @@ def main(argv: list[str] | None = None) -> int:
             print(format_table({k: json.dumps(v) if isinstance(v, dict) else v for k, v in result.items()}))
             print(f"\nwrote {folder}/")
             return 0 if result["flat"] else 1
+        if args.command == "sweep":
+            return _sweep(args, parser)
         if args.command == "batch":
             from ibvs_sitl.batch import run_batch
 
             out = Path(args.out)
             report = Path(args.report) if args.report else out / "reproduction.md"
-            return run_batch([str(resolve_case(c)) for c in args.cases], args.jobs, out, report, args.duration)
+            return run_batch([str(resolve_case(c)) for c in args.cases], args.jobs, out, report, args.duration,
+                             args.control_rate)
         show = not (args.no_progress or args.quiet or args.json)
         case_path = str(resolve_case(args.case))
         load_case(case_path)
         if args.in_process:
-            summary, folder = _in_process(case_path, args.duration, Path(args.out), show)
+            summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
                                   log_level="DEBUG" if args.verbose else "INFO", flight_stack=args.flight_stack,
                                   ardupilot_bin=Path(args.ardupilot_bin) if args.ardupilot_bin else None,
-                                  ardupilot_truth_attitude=args.ardupilot_truth_attitude)
+                                  ardupilot_truth_attitude=args.ardupilot_truth_attitude, control_rate_hz=args.control_rate,
+                                  cpu=args.cpu)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

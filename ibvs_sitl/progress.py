@@ -19,14 +19,15 @@ LINE_EVERY_S = 5.0
 
 
 class Progress:
-    """``update(sim_s, total_s, rtf)`` as the run goes, ``close()`` at the end."""
+    """``update(sim_s, total_s, rtf)`` as the run goes, ``close()`` at the end; ``unit``: what is
+    counted (sim seconds; a sweep counts runs)."""
 
-    def __init__(self, label: str, total_s: float, show: bool = True, stream: TextIO | None = None):
-        self.label, self.total_s, self.show = label, total_s, show
+    def __init__(self, label: str, total_s: float, show: bool = True, stream: TextIO | None = None, unit: str = "sim s"):
+        self.label, self.total_s, self.show, self.unit = label, total_s, show, unit
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
-        self.bar = tqdm(total=total_s, unit="sim s", file=self.stream, disable=not (show and self.tty), mininterval=0.2,
-                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}{postfix}]") if self.tty else None
+        self.bar = tqdm(total=total_s, unit=unit, file=self.stream, disable=not (show and self.tty), mininterval=0.2,
+                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} " + unit + " [{elapsed}{postfix}]") if self.tty else None
         self._next_line = time.monotonic() + LINE_EVERY_S
         self.sim_s = 0.0
 
@@ -44,7 +45,7 @@ class Progress:
             self._next_line = time.monotonic() + LINE_EVERY_S
             speed = f", {rtf:.2f}x real time" if rtf is not None else ""
             share = 100.0 * self.sim_s / self.total_s if self.total_s else 0.0
-            print(f"progress: {self.label} {self.sim_s:.1f}/{self.total_s:g} sim s ({share:.0f}%){speed}", file=self.stream, flush=True)
+            print(f"progress: {self.label} {self.sim_s:.1f}/{self.total_s:g} {self.unit} ({share:.0f}%){speed}", file=self.stream, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:
