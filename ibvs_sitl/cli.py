@@ -154,7 +154,7 @@ def _parser() -> argparse.ArgumentParser:
                        help="move each start by up to this much in world x and y (m, uniform; default 0)")
     sweep.add_argument("--gain-jitter", type=float, default=0.0, metavar="F",
                        help="scale the spring and damping gains by 1 +- F (uniform; default 0)")
-    sweep.add_argument("--jobs", type=int, help="worker processes (default: one per usable CPU)")
+    sweep.add_argument("--jobs", type=int, dest="workers", help="worker processes (default: one per usable CPU)")
     sweep.add_argument("--out", default="runs", help="folder for the sweep folder (default: runs/)")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress output")
     init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
@@ -169,12 +169,12 @@ def _sweep(args, parser) -> int:
         spec = SweepSpec(args.runs, args.seed, args.start_jitter, args.gain_jitter)
     except ValueError as exc:
         parser.error(str(exc))
-    if args.jobs is not None and args.jobs < 1:
+    if args.workers is not None and args.workers < 1:
         parser.error("--jobs must be >= 1")
     case_path = resolve_case(args.case)
     bar = Progress(Path(case_path).stem, spec.runs, not args.no_progress, unit="runs")
     try:
-        summary, folder = sweep(case_path, spec, Path(args.out), args.jobs, lambda done, total: bar.update(done))
+        summary, folder = sweep(case_path, spec, Path(args.out), args.workers, lambda done, total: bar.update(done))
     finally:
         bar.close()
     print(format_table(summary))

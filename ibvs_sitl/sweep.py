@@ -121,19 +121,25 @@ def _plot(rows: list[dict], summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     times = [r["convergence_time_s"] for r in rows if r["converged"]]
+    errors_cm = [100 * r["final_position_error_m"] for r in rows]
     by_gain = len({r["gain_scale"] for r in rows}) > 1
+    by_start = len({r["start_offset_m"] for r in rows}) > 1
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     a.hist(times, bins=min(30, max(5, len(times) // 3)), color="tab:blue", edgecolor="white")
-    a.set_xlabel("convergence time (s: position error <= 5 cm and yaw <= 0.02 rad from then on)")
+    a.set_xlabel("convergence time (s)")
     a.set_ylabel("runs")
-    a.set_title(f"{summary['case']}: {summary['converged']}/{summary['runs']} converged, "
-                f"median {summary['convergence_time_median_s']} s")
-    colors = ["tab:green" if r["converged"] else "tab:red" for r in rows]
-    b.scatter([r["gain_scale"] if by_gain else r["start_offset_m"] for r in rows],
-              [100 * r["final_position_error_m"] for r in rows], c=colors, s=14)
-    b.set_xlabel("gain scale (spring, damping)" if by_gain else "start moved by (m)")
-    b.set_ylabel("final position error (cm)")
-    b.set_title(f"{summary['runs']} runs in {summary['wall_time_s']} s on {summary['jobs']} CPUs")
+    a.set_title(f"{summary['case']}: {summary['converged']}/{summary['runs']} converged (<= 5 cm, 0.02 rad), "
+                f"median {summary['convergence_time_median_s']} s", fontsize=10)
+    if by_gain or by_start:
+        b.scatter([r["gain_scale"] if by_gain else r["start_offset_m"] for r in rows], errors_cm,
+                  c=["tab:green" if r["converged"] else "tab:red" for r in rows], s=14)
+        b.set_xlabel("gain scale (spring, damping)" if by_gain else "start moved by (m)")
+        b.set_ylabel("final position error (cm)")
+    else:
+        b.hist(errors_cm, bins=min(30, max(5, len(rows) // 3)), color="tab:green", edgecolor="white")
+        b.set_xlabel("final position error (cm)")
+        b.set_ylabel("runs")
+    b.set_title(f"{summary['runs']} runs in {summary['wall_time_s']} s on {summary['jobs']} CPUs", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

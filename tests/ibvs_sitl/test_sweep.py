@@ -35,7 +35,7 @@ def test_bad_sweep_specs_are_refused(kwargs):
 def test_a_small_sweep_writes_one_csv_row_per_run_and_a_plot(tmp_path):
     case = tmp_path / "short.toml"
     case.write_text(f'[case]\nbase = "{ROOT / "configs" / "cases" / "case6.toml"}"\nname = "short"\nduration_s = 3.0\n')
-    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "sweep", str(case), "--runs", "4", "--jobs", "2",
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "sweep", str(case), "--runs", "4",
                            "--start-jitter", "0.1", "--out", str(tmp_path), "--no-progress"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
