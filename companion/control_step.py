@@ -41,7 +41,7 @@ from companion.controller import virtual_spring_control
 from companion.frames import gravity_direction
 from companion.gravity import ComplementaryGravity
 from companion.jacobian import body_jacobian
-from companion.level import FeatureRateFilter, damped_features, level_features, level_jacobian
+from companion.level import FeatureRateFilter, damped_features, level_features, level_height, level_jacobian
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
 from companion.supervisor import Supervisor
@@ -141,20 +141,18 @@ class ControlStep:
         """``s`` and ``P`` of a frame (raises DegeneratePointSet); level mode needs ``y``. Feeds the
         gravity-aligned view's height (its ``a_n``, m) to the hold's vertical-speed estimate."""
         t = self.config.target
-        level = None
-        if y is not None:
-            try:
-                level = level_features(points, y, t.z_star_m, t.a_star, self._offset)
-                self._vertical.on_height(float(level[0][2]), stamp_ns * 1e-9)
-            except DegeneratePointSet:
-                if self.config.level.enabled:
-                    raise
         if not self.config.level.enabled:
+            if y is not None:
+                try:
+                    self._vertical.on_height(level_height(points, y, t.z_star_m, t.a_star), stamp_ns * 1e-9)
+                except DegeneratePointSet:
+                    pass  # the real camera's features below decide whether the frame is usable
             m = Moments.from_points(points)
             return features_from_moments(m, t.z_star_m, t.a_star), body_jacobian(interaction_from_moments(m, t.z_star_m, t.a_star), self._offset)
-        if level is None:
+        if y is None:
             raise DegeneratePointSet("no gravity direction yet for the level view")
-        s, P = level
+        s, P = level_features(points, y, t.z_star_m, t.a_star, self._offset)
+        self._vertical.on_height(float(s[2]), stamp_ns * 1e-9)
         return damped_features(s, self._rates.update(s, stamp_ns * 1e-9), self.config.level), P
 
     def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:

@@ -126,6 +126,12 @@ def damped_features(s: np.ndarray, rate: np.ndarray, settings: LevelSettings) ->
     return np.asarray(s, dtype=float) + tau * np.asarray(rate, dtype=float)
 
 
+def level_height(points: np.ndarray, gravity_dir_flu: np.ndarray, z_star_m: float, a_star: float) -> float:
+    """``a_n`` (m) of the gravity-aligned view alone: the height of the camera above the landmark
+    plane, without the Jacobian :func:`level_features` also builds. Raises ``DegeneratePointSet``."""
+    return float(features_from_moments(Moments.from_points(gravity_aligned_points(points, gravity_dir_flu)), z_star_m, a_star)[2])
+
+
 def level_features(points: np.ndarray, gravity_dir_flu: np.ndarray, z_star_m: float, a_star: float,
                    camera_offset_flu_m: np.ndarray = np.zeros(3)) -> tuple[np.ndarray, np.ndarray]:
     """Features (4,) and body Jacobian (4, 6) of the gravity-aligned virtual camera from real
