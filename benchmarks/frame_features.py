@@ -52,6 +52,16 @@ def timed(fn, frames):
     return np.median(times), np.percentile(times, 99)
 
 
+def whole_and_tracked(case, width: int, height: int, count: int):
+    """Frames of one size; (median, p99) ms of whole-image detection and of the tracking extractor."""
+    camera, frames = frames_of(case, width, height, count)
+    detector = BlobDetector()
+    whole = timed(detector.detect, frames)
+    extractor = FeatureExtractor(Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px), detector, 4)
+    tracked = timed(lambda img: extractor.measure(img, 0), frames)
+    return frames, detector, extractor, whole, tracked
+
+
 def main() -> int:
     count = int(sys.argv[1]) if len(sys.argv) > 1 else 300
     case = load_case(ROOT / "configs" / "cases" / "case1.toml")
@@ -59,11 +69,7 @@ def main() -> int:
           f"{count} frames per size")
     print(f"{'size':>10} {'whole image':>22} {'tracked (extractor)':>22} {'ratio':>7} {'fallbacks':>9}")
     for width, height in SIZES:
-        camera, frames = frames_of(case, width, height, count)
-        detector = BlobDetector()
-        whole = timed(detector.detect, frames)
-        extractor = FeatureExtractor(Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px), detector, 4)
-        tracked = timed(lambda img: extractor.measure(img, 0), frames)
+        frames, detector, extractor, whole, tracked = whole_and_tracked(case, width, height, count)
         tracker = BlobTracker(detector, 4)
         worst = max(float(np.abs(tracker.detect(img) - detector.detect(img)).max()) for img in frames)
         print(f"{width}x{height:<5} {whole[0]:8.3f} / {whole[1]:6.3f} ms     {tracked[0]:8.3f} / {tracked[1]:6.3f} ms  "

@@ -33,11 +33,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from frame_features import SIZES, frames_of, timed  # noqa: E402
+from frame_features import SIZES, whole_and_tracked  # noqa: E402
 
 from companion.control_step import ControlStep, ImuSample  # noqa: E402
-from companion.detection import BlobDetector  # noqa: E402
-from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement  # noqa: E402
+from companion.vision import PointMeasurement  # noqa: E402
 from ibvs_sitl.case import load_case, with_control_rate  # noqa: E402
 from ibvs_sitl.closed_loop import simulate  # noqa: E402
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for  # noqa: E402
@@ -124,11 +123,7 @@ def frame_rows(count: int) -> list[tuple]:
     case = load_case(CASE1)
     rows = []
     for width, height in SIZES:
-        camera, frames = frames_of(case, width, height, count)
-        detector = BlobDetector()
-        whole = timed(detector.detect, frames)
-        extractor = FeatureExtractor(Intrinsics(camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px), detector, 4)
-        tracked = timed(lambda img: extractor.measure(img, 0), frames)
+        _, _, _, whole, tracked = whole_and_tracked(case, width, height, count)
         rows.append((f"{width}x{height}", f"{tracked[0]:.3f} / {tracked[1]:.3f} ms", f"{whole[0]:.3f} / {whole[1]:.3f} ms",
                      f"{tracked[0] / whole[0]:.2f} / {tracked[1] / whole[1]:.2f}"))
     return rows
