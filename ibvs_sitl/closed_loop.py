@@ -23,7 +23,6 @@ Deterministic for a given case.
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import numpy as np
@@ -83,6 +82,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
     diverged = False
     t0_us: int | None = None
     end_us = None
+    step_us, record_every = int(round(plant.step_s * 1e6)), case.timing.record_every
     while end_us is None or plant.time_us < end_us:
         now_us, now_s = plant.time_us, plant.time_s
         if stall_start_us is not None and t0_us is not None and now_us - t0_us >= stall_start_us:
@@ -119,8 +119,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
                 continue
             t0_us = plant.release_time_us
             end_us = t0_us + int(round(case.info.duration_s * 1e6))
-        k = (plant.time_us - t0_us) // int(round(plant.step_s * 1e6))
-        if k % case.timing.record_every == 0:
+        k = (plant.time_us - t0_us) // step_us
+        if k % record_every == 0:
             rec["t"].append((plant.time_us - t0_us) * 1e-6)
             rec["p"].append(plant.state.position_m)
             rec["q"].append(plant.state.quat)
@@ -129,7 +129,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             rec["torque"].append(plant.last_torque_nm)
             rec["sat"].append(plant.saturated_steps > saturated_before)
         done += 1
-        if not all(math.isfinite(v) and abs(v) <= 1e3 for v in plant.state.position_m.tolist()):
+        x, y, z = plant.state.position_m.tolist()
+        if not (abs(x) <= 1e3 and abs(y) <= 1e3 and abs(z) <= 1e3):  # NaN fails every comparison
             diverged = True
             break
         if progress is not None and k % 1000 == 0:

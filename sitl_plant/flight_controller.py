@@ -222,8 +222,11 @@ class FlightController:
 
     # ---- inner loops -------------------------------------------------------------
     def rate_loop(self, rates_sp_flu: np.ndarray, gyro_flu: np.ndarray) -> np.ndarray:
-        """tau = rate_gain (rate_sp - gyro) (N m, FLU)."""
-        return np.asarray(self.params.rate_gain_nm_s) * (np.asarray(rates_sp_flu) - gyro_flu)
+        """tau = rate_gain (rate_sp - gyro) (N m, FLU), in plain floats (numpy on 3-vectors costs more)."""
+        kx, ky, kz = self.params.rate_gain_nm_s
+        sx, sy, sz = rates_sp_flu.tolist() if isinstance(rates_sp_flu, np.ndarray) else rates_sp_flu
+        gx, gy, gz = gyro_flu.tolist() if isinstance(gyro_flu, np.ndarray) else gyro_flu
+        return np.array([kx * (sx - gx), ky * (sy - gy), kz * (sz - gz)])
 
     def attitude_loop(self, quat: np.ndarray, quat_sp: np.ndarray) -> np.ndarray:
         """Body-rate setpoint (rad/s, FLU) turning ``quat`` toward ``quat_sp``."""

@@ -43,15 +43,16 @@ class Mixer:
         l, k = arm_m, torque_ratio_m
         self.allocation = np.array([[1, 0, -l, k], [1, l, 0, -k], [1, 0, l, k], [1, -l, 0, -k]], dtype=float)
         self._inverse = np.linalg.inv(self.allocation.T)
+        self._inverse_rows = [tuple(row) for row in self._inverse.tolist()]  # plain floats: a 4x4 numpy product costs 2 us
         self.limits = limits
 
     def rotor_thrusts(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
         """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
-        wrench = np.array([thrust_n, torque_nm[0], torque_nm[1], torque_nm[2]])
-        demanded = self._inverse @ wrench
+        tx, ty, tz = torque_nm.tolist() if isinstance(torque_nm, np.ndarray) else torque_nm
+        demanded = [a * thrust_n + b * tx + c * ty + d * tz for a, b, c, d in self._inverse_rows]
         lo, hi = self.limits.min_n, self.limits.max_n
-        if lo <= min(demanded.tolist()) and max(demanded.tolist()) <= hi:
-            return demanded, False
+        if lo <= min(demanded) and max(demanded) <= hi:
+            return np.array(demanded), False
         return np.clip(demanded, lo, hi), True
 
     def wrench(self, rotor_thrusts_n: np.ndarray) -> tuple[float, np.ndarray]:

@@ -123,8 +123,8 @@ def specific_force(
 ) -> np.ndarray:
     """Accelerometer specific force (m/s^2, body FLU of ``after``) over one step: R^T (a - g)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(after.quat)
-    ax, ay, az = ((after.velocity_m_s - before.velocity_m_s) / dt_s).tolist()
-    az += params.gravity_m_s2
+    (bx, by, bz), (vx, vy, vz) = before.velocity_m_s.tolist(), after.velocity_m_s.tolist()
+    ax, ay, az = (vx - bx) / dt_s, (vy - by) / dt_s, (vz - bz) / dt_s + params.gravity_m_s2
     return np.array([r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az])
 
 

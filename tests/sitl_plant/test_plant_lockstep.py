@@ -39,6 +39,7 @@ def _fly_lockstep(sim_seconds: float) -> tuple[list, float]:
         started = time.monotonic()
         offboard_step = 1100  # after 1.1 s of stream
         answered_zero = False
+        last_imu_step = -1
 
         def next_message():
             msg = link.recv_match(type=RECORDED, blocking=True, timeout=5.0)
@@ -66,6 +67,9 @@ def _fly_lockstep(sim_seconds: float) -> tuple[list, float]:
             step = msg.time_usec // 1000
             if step > sim_seconds * 1000:
                 break
+            if step == last_imu_step:
+                continue  # sent again: our answer was slower than the plant's 10 ms resend (a busy machine)
+            last_imu_step = step
             record.append(("HIGHRES_IMU", tuple(msg.to_dict().values())))
             answered_zero = True
             if step == offboard_step:

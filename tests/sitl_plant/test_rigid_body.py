@@ -204,3 +204,13 @@ def test_the_plain_float_step_equals_its_numpy_reference():
         for a, b in zip((got.position_m, got.velocity_m_s, got.quat, got.omega_rad_s),
                         _numpy_reference_step(state, params, thrust, torque, 1e-3)):
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_the_plain_float_mixer_equals_its_numpy_reference():
+    mixer, rng = Mixer(limits=RotorLimits(0.0, 6.0)), np.random.default_rng(4)
+    for _ in range(500):
+        thrust, torque = float(rng.uniform(0, 30)), rng.normal(0, 0.5, 3)
+        rotors, saturated = mixer.rotor_thrusts(thrust, torque)
+        reference = np.linalg.inv(mixer.allocation.T) @ np.array([thrust, *torque])
+        assert saturated == bool(reference.min() < 0.0 or reference.max() > 6.0)
+        np.testing.assert_allclose(rotors, np.clip(reference, 0.0, 6.0), rtol=0, atol=1e-12)
