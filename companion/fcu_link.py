@@ -33,6 +33,7 @@ another stack's terms.
 
 from __future__ import annotations
 
+import math
 import select
 import time
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ import numpy as np
 from companion.config import MavlinkConfig
 from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
-from companion.frames import frd_to_flu, quat_ned_frd_to_enu_flu
+from companion.frames import quat_ned_frd_to_enu_flu
 from companion.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.signing import signing_of
@@ -238,16 +239,16 @@ class MavlinkFcuLink:
                     self.stack, self.stack_known = detected, True
             return Heartbeat(self.stack.name, self.stack.is_offboard(msg.custom_mode),
                              bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED))
-        if kind == "HIGHRES_IMU":
-            gyro, accel = np.array([msg.xgyro, msg.ygyro, msg.zgyro]), np.array([msg.xacc, msg.yacc, msg.zacc])
-            if np.any(np.abs(gyro) > GYRO_RANGE_RAD_S) or np.any(np.abs(accel) > ACCEL_RANGE_M_S2):
+        if kind == "HIGHRES_IMU":  # plain floats: the 1 kHz path (numpy on 3-vectors costs more)
+            gx, gy, gz, ax, ay, az = msg.xgyro, msg.ygyro, msg.zgyro, msg.xacc, msg.yacc, msg.zacc
+            if max(abs(gx), abs(gy), abs(gz)) > GYRO_RANGE_RAD_S or max(abs(ax), abs(ay), abs(az)) > ACCEL_RANGE_M_S2:
                 return BadInput(f"HIGHRES_IMU out of range: beyond +-{GYRO_RANGE_RAD_S:g} rad/s or +-{ACCEL_RANGE_M_S2:g} m/s^2")
-            return ImuSample(int(msg.time_usec), frd_to_flu(gyro), frd_to_flu(accel))
+            return ImuSample(int(msg.time_usec), np.array([gx, -gy, -gz]), np.array([ax, -ay, -az]))  # FRD -> FLU
         if kind == "ATTITUDE_QUATERNION":
-            q = np.array([msg.q1, msg.q2, msg.q3, msg.q4])
-            if not (np.all(np.isfinite(q)) and abs(float(q @ q) - 1.0) < 1e-3):
+            w, x, y, z = msg.q1, msg.q2, msg.q3, msg.q4
+            if not (all(map(math.isfinite, (w, x, y, z))) and abs(w * w + x * x + y * y + z * z - 1.0) < 1e-3):
                 return BadInput("non-unit or non-finite attitude quaternion ignored")
-            return Attitude(quat_ned_frd_to_enu_flu(q))
+            return Attitude(quat_ned_frd_to_enu_flu(np.array([w, x, y, z])))
         if kind == "CAMERA_TRIGGER":
             return FrameAnnounced(int(msg.time_usec))
         if kind == "TIMESYNC":
