@@ -61,6 +61,9 @@ __all__ = ["main", "serve"]
 log = logging.getLogger("sitl_plant")
 _FIRST_STEP_REPEAT_S = 0.2
 _LOCKSTEP_RESEND_S = 0.01
+_IDLE_POLL_EVERY = 10
+"""Lockstep steps that sent no IMU sample (a control rate below the physics rate) read their links
+only every this many steps: the exchanges read them anyway, and an empty read costs as much as a step."""
 _REALTIME_MAX_LAG_S = 0.5
 
 
@@ -183,7 +186,8 @@ class LockstepPacer:
             self.started = True
             return
         if not self.server.imu_sent:  # nothing to answer at this step: the last setpoint holds
-            self.server.poll()
+            if k % _IDLE_POLL_EVERY == 0:  # input waits for the next exchange, or at most this many steps
+                self.server.poll()
             return
         deadline = begin + (self.step_s if self.free_running else self.timeout_s)
         resend_at = begin + _LOCKSTEP_RESEND_S
