@@ -226,10 +226,9 @@ class ControlStep:
         gyro = np.asarray(imu.gyro_flu_rad_s, dtype=float)
         out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
         if output == "hold":  # brake the vertical speed the frames left us with
-            g = self.config.controller
-            out = replace(out, thrust_n=hold_thrust_n(out.thrust_n, g.mass_kg, self._vertical.up_m_s,
+            out = replace(out, thrust_n=hold_thrust_n(out.thrust_n, self._vertical.up_m_s,
                                                       self.config.failsafe.hold_vertical_damping_1_s,
-                                                      g.gravity_m_s2, max(-float(y[2]), 0.2)))
+                                                      self.config.controller.gravity_m_s2))
         if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro.tolist()))):
             return None, ("nan_output", "non-finite controller input or output: nothing sent")
         self.counts[f"output_{output}"] += 1

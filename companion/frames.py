@@ -39,6 +39,7 @@ __all__ = [
     "gravity_direction",
     "CAMERA_FROM_BODY",
     "flu_to_frd",
+    "floats",
     "frd_to_flu",
     "enu_to_ned",
     "ned_to_enu",
@@ -106,13 +107,19 @@ def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.nda
     return quat_multiply(qz, quat_multiply(qy, qx))
 
 
+def floats(v) -> list[float]:
+    """The entries of a small vector (numpy array or sequence) as plain floats: the hot 1 kHz paths
+    do their 3- and 4-vector arithmetic on these, which costs less than numpy at that size."""
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
+
+
 def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndarray:
     """Attitude after turning at the constant body rate ``omega_flu`` (rad/s) for ``dt_s``.
 
     Uses the exact exponential map, so a constant rate about one axis is
     integrated without error; the result is renormalised.
     """
-    wx, wy, wz = omega_flu.tolist() if isinstance(omega_flu, np.ndarray) else (float(v) for v in omega_flu)
+    wx, wy, wz = floats(omega_flu)
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     angle = rate * dt_s
     if angle < 1e-12:
@@ -120,7 +127,7 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     else:
         sin_half = math.sin(0.5 * angle) / rate
         dw, dx, dy, dz = math.cos(0.5 * angle), sin_half * wx, sin_half * wy, sin_half * wz
-    pw, px, py, pz = q.tolist() if isinstance(q, np.ndarray) else (float(v) for v in q)
+    pw, px, py, pz = floats(q)
     w = pw * dw - px * dx - py * dy - pz * dz
     x = pw * dx + px * dw + py * dz - pz * dy
     y = pw * dy - px * dz + py * dw + pz * dx

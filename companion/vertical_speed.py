@@ -5,7 +5,7 @@ on its own it keeps whatever vertical speed the vehicle had when the frames stop
 This estimate lets it brake (:func:`hold_thrust_n`):
 
 * while frames come, an alpha-beta filter on the height above the landmark plane
-  (m): ``a_n`` of the gravity-aligned view (:func:`companion.level.level_features`),
+  (m): ``a_n`` of the gravity-aligned view (:func:`companion.level.level_height`),
   which is that height whatever the tilt;
 * between frames (and through a stall), the accelerometer: the world-up acceleration
   is ``-y . f - g`` for the specific force ``f`` (m/s^2, body FLU) and the gravity
@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from companion.frames import floats
 
 __all__ = ["VerticalSpeed", "hold_thrust_n"]
 
@@ -60,19 +62,19 @@ class VerticalSpeed:
         """Propagate by one IMU sample (specific force m/s^2 and gravity direction, body FLU)."""
         if self.up_m_s is None:
             return
-        fx, fy, fz = (float(v) for v in accel_flu_m_s2)
-        yx, yy, yz = (float(v) for v in gravity_dir_flu)
+        fx, fy, fz = floats(accel_flu_m_s2)
+        yx, yy, yz = floats(gravity_dir_flu)
         up = self.up_m_s - (yx * fx + yy * fy + yz * fz + self.gravity_m_s2) * dt_s
         if math.isfinite(up):
             self.up_m_s = up
 
 
-def hold_thrust_n(weight_thrust_n: float, mass_kg: float, up_m_s: float | None, damping_1_s: float,
-                  gravity_m_s2: float, cos_tilt: float) -> float:
-    """The hold's thrust (N): ``weight_thrust_n`` (eq. 56 at ``s = s*``: ``m g / cos(tilt)``) plus
-    ``m (-damping up) / cos(tilt)``, the braking part bounded to half a g either way so that the rotors
-    keep a margin for the attitude. Without an estimate (``None``) the weight thrust alone."""
+def hold_thrust_n(weight_thrust_n: float, up_m_s: float | None, damping_1_s: float, gravity_m_s2: float) -> float:
+    """The hold's thrust (N): ``weight_thrust_n`` (eq. 56 at ``s = s*``: ``m g / cos(tilt)``) scaled so
+    that it also brakes, ``m (g - damping up) / cos(tilt)``; the braking part bounded to half a g
+    either way so that the rotors keep a margin for the attitude. Without an estimate (``None``) the
+    weight thrust alone."""
     if up_m_s is None or damping_1_s <= 0:
         return weight_thrust_n
     brake = max(-0.5 * gravity_m_s2, min(0.5 * gravity_m_s2, -damping_1_s * up_m_s))
-    return weight_thrust_n + mass_kg * brake / cos_tilt
+    return weight_thrust_n * (1.0 + brake / gravity_m_s2)

@@ -40,7 +40,7 @@ from enum import Enum
 
 import numpy as np
 
-from companion.frames import quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
+from companion.frames import floats, quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
 
 __all__ = [
     "Mode",
@@ -224,8 +224,8 @@ class FlightController:
     def rate_loop(self, rates_sp_flu: np.ndarray, gyro_flu: np.ndarray) -> np.ndarray:
         """tau = rate_gain (rate_sp - gyro) (N m, FLU), in plain floats (numpy on 3-vectors costs more)."""
         kx, ky, kz = self.params.rate_gain_nm_s
-        sx, sy, sz = rates_sp_flu.tolist() if isinstance(rates_sp_flu, np.ndarray) else rates_sp_flu
-        gx, gy, gz = gyro_flu.tolist() if isinstance(gyro_flu, np.ndarray) else gyro_flu
+        sx, sy, sz = floats(rates_sp_flu)
+        gx, gy, gz = floats(gyro_flu)
         return np.array([kx * (sx - gx), ky * (sy - gy), kz * (sz - gz)])
 
     def attitude_loop(self, quat: np.ndarray, quat_sp: np.ndarray) -> np.ndarray:

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.frames import floats
+
 __all__ = ["ImuNoise", "ImuSample", "Imu", "GYRO_FULL_SCALE_RAD_S", "ACCEL_FULL_SCALE_M_S2"]
 
 GYRO_FULL_SCALE_RAD_S = 2000.0 * np.pi / 180.0
@@ -46,17 +48,13 @@ class Imu:
 
     def sample(self, omega_flu_rad_s: np.ndarray, specific_force_flu_m_s2: np.ndarray) -> ImuSample:
         n = self.noise
-        gyro = [w + b for w, b in zip(_floats(omega_flu_rad_s), n.gyro_bias_rad_s)]
-        accel = _floats(specific_force_flu_m_s2)
+        gyro = [w + b for w, b in zip(floats(omega_flu_rad_s), n.gyro_bias_rad_s)]
+        accel = floats(specific_force_flu_m_s2)
         if n.gyro_rad_s > 0:
             gyro = [g + e for g, e in zip(gyro, self._rng.normal(0.0, n.gyro_rad_s, 3).tolist())]
         if n.accel_m_s2 > 0:
             accel = [a + e for a, e in zip(accel, self._rng.normal(0.0, n.accel_m_s2, 3).tolist())]
         return ImuSample(_saturated(gyro, GYRO_FULL_SCALE_RAD_S), _saturated(accel, ACCEL_FULL_SCALE_M_S2))
-
-
-def _floats(v) -> list[float]:
-    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
 
 
 def _saturated(v: list[float], full_scale: float) -> np.ndarray:

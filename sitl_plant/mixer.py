@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.frames import floats
+
 __all__ = ["RotorLimits", "Mixer"]
 
 
@@ -42,13 +44,13 @@ class Mixer:
     def __init__(self, arm_m: float = 0.30, torque_ratio_m: float = 0.0158, limits: RotorLimits = RotorLimits()):
         l, k = arm_m, torque_ratio_m
         self.allocation = np.array([[1, 0, -l, k], [1, l, 0, -k], [1, 0, l, k], [1, -l, 0, -k]], dtype=float)
-        self._inverse = np.linalg.inv(self.allocation.T)
-        self._inverse_rows = [tuple(row) for row in self._inverse.tolist()]  # plain floats: a 4x4 numpy product costs 2 us
+        # the inverse allocation's rows as plain floats: a 4x4 numpy product costs 2 us
+        self._inverse_rows = [tuple(row) for row in np.linalg.inv(self.allocation.T).tolist()]
         self.limits = limits
 
     def rotor_thrusts(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
         """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
-        tx, ty, tz = torque_nm.tolist() if isinstance(torque_nm, np.ndarray) else torque_nm
+        tx, ty, tz = floats(torque_nm)
         demanded = [a * thrust_n + b * tx + c * ty + d * tz for a, b, c, d in self._inverse_rows]
         lo, hi = self.limits.min_n, self.limits.max_n
         if lo <= min(demanded) and max(demanded) <= hi:

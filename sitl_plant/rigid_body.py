@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import quat_integrate
+from companion.frames import floats, quat_integrate
 
 __all__ = ["RigidBodyParams", "RigidBodyState", "step", "specific_force", "energy"]
 
@@ -107,7 +107,7 @@ def step(
 
     wx, wy, wz = state.omega_rad_s.tolist()
     ix, iy, iz = params.inertia_kg_m2
-    tx, ty, tz = torque_nm.tolist() if isinstance(torque_nm, np.ndarray) else (float(v) for v in torque_nm)
+    tx, ty, tz = floats(torque_nm)
     # w x (I w), the gyroscopic torque; then implicit rotational drag per axis
     gx, gy, gz = wy * iz * wz - wz * iy * wy, wz * ix * wx - wx * iz * wz, wx * iy * wy - wy * ix * wx
     d2 = dt_s * params.d2_kg_m2

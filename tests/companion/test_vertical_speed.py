@@ -53,9 +53,10 @@ def test_non_finite_inputs_leave_the_estimate_alone():
 
 
 def test_hold_thrust_brakes_a_descent_and_is_bounded():
-    w = 1.0 * G / math.cos(0.2)
-    assert hold_thrust_n(w, 1.0, None, 2.0, G, math.cos(0.2)) == w
-    assert hold_thrust_n(w, 1.0, -1.0, 2.0, G, math.cos(0.2)) == pytest.approx(w + 2.0 / math.cos(0.2))
-    assert hold_thrust_n(w, 1.0, -10.0, 2.0, G, 1.0) == pytest.approx(w + 0.5 * G)  # half a g at most
-    assert hold_thrust_n(w, 1.0, 10.0, 2.0, G, 1.0) == pytest.approx(w - 0.5 * G)
-    assert hold_thrust_n(w, 1.0, -1.0, 0.0, G, 1.0) == w  # damping 0: the plain hold
+    w = 1.0 * G / math.cos(0.2)  # 1 kg tilted by 0.2 rad
+    level = 1.0 * G
+    assert hold_thrust_n(w, None, 2.0, G) == w
+    assert hold_thrust_n(w, -1.0, 2.0, G) == pytest.approx(w + 2.0 / math.cos(0.2))
+    assert hold_thrust_n(level, -10.0, 2.0, G) == pytest.approx(level + 0.5 * G)  # half a g at most
+    assert hold_thrust_n(level, 10.0, 2.0, G) == pytest.approx(level - 0.5 * G)
+    assert hold_thrust_n(level, -1.0, 0.0, G) == level  # damping 0: the plain hold
