@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from companion import topics
 from companion.controller import VirtualSpringGains
 from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
+from companion.camera_stream import CameraStream
 from companion.image_wire import ENCODINGS
 from companion.level import LevelSettings
 from companion.mavlink_url import check_url
@@ -73,7 +73,10 @@ class MavlinkConfig:
 @dataclass(frozen=True)
 class ZenohConfig:
     """Zenoh session (scouting off) and the camera keys; ``encoding`` raw | jpeg | ros2;
-    ``config_file`` a Zenoh JSON5 config read first (TLS/mTLS, access control; see docs/security.md)."""
+    ``config_file`` a Zenoh JSON5 config read first (TLS/mTLS, access control; see docs/security.md).
+    ros2: frames from the ROS 2 topic ``ros2_topic`` over rmw_zenoh (an Image, or a CompressedImage
+    if it ends in ``/compressed``), intrinsics from ``ros2_info_topic`` (default: its
+    ``camera_info``), ROS domain ``ros2_domain_id``."""
 
     mode: Literal["peer", "client", "router"] = "peer"
     listen: tuple[str, ...] = ()
@@ -83,18 +86,22 @@ class ZenohConfig:
     image_key: str = ""
     info_key: str = ""
     config_file: str = ""
+    ros2_topic: str = "/camera/image_raw"
+    ros2_info_topic: str = ""
+    ros2_domain_id: int = 0
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {ENCODINGS}")
+        if not 0 <= self.ros2_domain_id <= 232:
+            raise ValueError("ros2_domain_id must be in 0-232 (ROS_DOMAIN_ID)")
+        self.camera_stream  # a bad ROS topic name is a config error
 
     @property
-    def image(self) -> str:
-        return self.image_key or topics.camera_image(self.namespace)
-
-    @property
-    def info(self) -> str:
-        return self.info_key or topics.camera_info(self.namespace)
+    def camera_stream(self) -> CameraStream:
+        if self.encoding == "ros2":
+            return CameraStream.of_ros2_topic(self.ros2_topic, self.ros2_domain_id, self.ros2_info_topic)
+        return CameraStream.of_namespace(self.namespace, self.encoding, self.image_key, self.info_key)
 
 
 @dataclass(frozen=True)

@@ -35,14 +35,15 @@ from pathlib import Path
 
 import numpy as np
 
-from companion import __version__, topics
+from companion import __version__, ros2_wire, topics
 from companion.config import CompanionConfig, load_companion_config
 from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, LoopLatency, MavlinkFcuLink
 from companion.health import StatusFile
-from companion.image_wire import CameraInfo, FrameError, decode_frame
+from companion.image_wire import FrameError
 from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
 from companion.mavlink_io import Tlog
+from companion.ros2_node import Ros2Node
 from companion.signing import signing_of
 from companion.teach import teach
 from companion.tomlconfig import ConfigError
@@ -127,6 +128,7 @@ class Companion:
         self.setpoints_sent = 0
         self.frames_received = 0
         self.features_pub = None
+        self.camera = config.zenoh.camera_stream
 
     def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor:
         d = self.config.detection
@@ -135,7 +137,7 @@ class Companion:
     # ---- camera thread ------------------------------------------------------------------
     def on_frame(self, sample) -> None:
         try:
-            frame = decode_frame(sample.payload.to_bytes(), self.config.zenoh.encoding)
+            frame = self.camera.decode(sample.payload.to_bytes())
         except FrameError as exc:
             self.store.bad_payload(str(exc))
             return
@@ -154,7 +156,7 @@ class Companion:
         if self.extractor is not None and self.config.camera.source == "config":
             return
         try:
-            info = CameraInfo.from_json(sample.payload.to_bytes())
+            info = self.camera.decode_info(sample.payload.to_bytes())
         except FrameError as exc:
             self.once("bad_camera_info", f"camera info ignored: {exc}")
             return
@@ -325,15 +327,23 @@ class Companion:
             log_event(log, "endpoint_error", logging.ERROR, what="mavlink", reason=str(exc))
             return 3
         self.features_pub = session.declare_publisher(topics.companion_features(c.zenoh.namespace))
-        session.declare_subscriber(c.zenoh.image, self.on_frame)
-        session.declare_subscriber(c.zenoh.info, self.on_info)
+        ros2_node = None
+        if self.camera.encoding == "ros2":  # a ROS 2 node in the graph, as rmw_zenoh shows one
+            ros2_node = Ros2Node(session, "ibvs_companion", domain_id=self.camera.domain_id)
+            ros2_node.subscribe(self.camera.image, self.camera.image_type, self.on_frame)
+            ros2_node.subscribe(self.camera.info, ros2_wire.CAMERA_INFO, self.on_info, ros2_wire.DEFAULT_QOS)
+        else:
+            session.declare_subscriber(self.camera.image, self.on_frame)
+            session.declare_subscriber(self.camera.info, self.on_info)
         log_event(log, "start", version=__version__, mavlink=c.mavlink.url, zenoh=",".join(c.zenoh.connect + c.zenoh.listen),
-                  image=c.zenoh.image, encoding=c.zenoh.encoding, output=c.output.mode, gravity=c.gravity.source,
+                  image=self.camera.image, encoding=c.zenoh.encoding, output=c.output.mode, gravity=c.gravity.source,
                   controller="level" if c.level.enabled else "paper", lockstep=c.clock.lockstep)
         try:
             self.serve(link)
         finally:
             link.close()
+            if ros2_node is not None:
+                ros2_node.close()
             session.close()
             log_event(log, "stop", exit_code=0)
         return 0
@@ -359,6 +369,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"])
     parser.add_argument("--namespace")
     parser.add_argument("--encoding", choices=["raw", "jpeg", "ros2"], help="camera payload encoding")
+    parser.add_argument("--ros2-topic", metavar="TOPIC", help="take frames from this ROS 2 image topic over rmw_zenoh "
+                        "(e.g. /camera/image_raw, /camera/image_raw/compressed); implies --encoding ros2")
+    parser.add_argument("--ros2-domain-id", type=int, metavar="N", help="ROS_DOMAIN_ID of that topic (default 0)")
     parser.add_argument("--output-mode", choices=["rates", "torque"])
     parser.add_argument("--gravity", choices=["attitude", "complementary"])
     parser.add_argument("--controller", choices=["paper", "level"], help="control law (default: the config's)")
@@ -389,7 +402,8 @@ def _overrides(args) -> dict[str, dict]:
     return {
         "mavlink": {"url": args.mavlink, "signing_key_file": args.signing_key},
         "zenoh": {"connect": args.zenoh_connect, "listen": args.zenoh_listen, "mode": args.zenoh_mode,
-                  "namespace": args.namespace, "encoding": args.encoding},
+                  "namespace": args.namespace, "encoding": "ros2" if args.ros2_topic else args.encoding,
+                  "ros2_topic": args.ros2_topic, "ros2_domain_id": args.ros2_domain_id},
         "output": {"mode": args.output_mode},
         "gravity": {"source": args.gravity},
         "clock": {"lockstep": args.lockstep},

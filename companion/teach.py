@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.image_wire import FrameError, decode_frame
+from companion.image_wire import FrameError
 from companion.logs import log_event
 from companion.moments import DegeneratePointSet, Moments, features_from_moments
+from companion.ros2_node import Ros2Node
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement
 from companion.zenoh_session import open_session
 
@@ -33,6 +34,7 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
     c = config
     intrinsics = Intrinsics(c.camera.fx_px, c.camera.fy_px, c.camera.cx_px, c.camera.cy_px, c.camera.distortion)
     extractor = FeatureExtractor(intrinsics, c.detection.detector(), c.detection.point_count)
+    stream = c.zenoh.camera_stream
     views: list[Moments] = []
     done = threading.Event()
 
@@ -40,7 +42,7 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
         if done.is_set():
             return
         try:
-            frame = decode_frame(sample.payload.to_bytes(), c.zenoh.encoding)
+            frame = stream.decode(sample.payload.to_bytes())
             result = extractor.measure(frame.image, frame.stamp_ns)
             if isinstance(result, PointMeasurement):
                 views.append(Moments.from_points(result.points))
@@ -50,7 +52,11 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
             done.set()
 
     with open_session(c.zenoh.mode, c.zenoh.listen, c.zenoh.connect, c.zenoh.config_file) as session:
-        session.declare_subscriber(c.zenoh.image, on_frame)
+        if stream.encoding == "ros2":
+            node = Ros2Node(session, "ibvs_companion_teach", domain_id=stream.domain_id)
+            node.subscribe(stream.image, stream.image_type, on_frame)
+        else:
+            session.declare_subscriber(stream.image, on_frame)
         done.wait(timeout_s)
     if len(views) < frames:
         log_event(log, "teach_failed", logging.ERROR, reason=f"{len(views)} valid frames of {frames} in {timeout_s:g} s")
@@ -60,7 +66,7 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
     s_star = np.mean([features_from_moments(m, c.target.z_star_m, a_star) for m in views], axis=0)
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     out.write_text(
-        f"# taught by ibvs-companion teach at {stamp} from {frames} frames of {c.zenoh.image}\n"
+        f"# taught by ibvs-companion teach at {stamp} from {frames} frames of {stream.image}\n"
         "[target]\n"
         f"s_star = [{', '.join(f'{v:.9g}' for v in s_star)}]\n"
         f"z_star_m = {c.target.z_star_m:.9g}\n"

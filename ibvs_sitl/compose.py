@@ -62,7 +62,7 @@ def record(case_path: str | Path, folder: Path, duration_s: float | None = None,
     status = StatusFile(status_file, "ibvs-sitl record")
     started = time.perf_counter()
     with open_session("router", listen=[f"tcp/0.0.0.0:{ZENOH_PORT}"]) as session:
-        obs: Observer = observe(session, NAMESPACE, plant_config_for(case, realtime=realtime).frames.encoding)
+        obs: Observer = observe(session, NAMESPACE, plant_config_for(case, realtime=realtime).frames)
 
         def check() -> None:
             status.update(state="released" if obs.release_time_s() is not None else "waiting",

@@ -42,7 +42,9 @@ from typing import Callable
 import numpy as np
 
 from companion import topics
-from companion.image_wire import FrameError, decode_frame
+from companion.camera_stream import CameraStream
+from companion.image_wire import FrameError
+from companion.ros2_node import subscription_key
 from companion.tomlconfig import ConfigError, to_toml
 from companion.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
@@ -54,6 +56,7 @@ from ibvs_sitl.metrics import summarize
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
 from ibvs_sitl.trajectory import Trajectory
+from sitl_plant.config import FrameOutput
 from sitl_plant.step_record import columns, decode_rows
 
 __all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder"]
@@ -88,9 +91,9 @@ class SitlOptions:
 @dataclass
 class Observer:
     """A run's Zenoh topics: truth (50 Hz JSON), step batches ((n, WIDTH) arrays), companion
-    features, plant events, camera frames ((stamp ns, payload) in the plant's ``encoding``)."""
+    features, plant events, camera frames (payloads of the plant's camera ``stream``)."""
 
-    encoding: str = "raw"
+    stream: CameraStream = field(default_factory=lambda: CameraStream.of_namespace("ibvs", "raw"))
     truth: list = field(default_factory=list)
     steps: list = field(default_factory=list)
     features: list = field(default_factory=list)
@@ -115,7 +118,7 @@ class Observer:
         out = []
         for payload in payloads:
             try:
-                frame = decode_frame(payload, self.encoding)
+                frame = self.stream.decode(payload)
             except FrameError:
                 continue
             if t0_s - 1e-9 <= frame.stamp_ns * 1e-9 <= t_end_s + 1e-9:
@@ -202,12 +205,14 @@ def write_configs(case: Case, case_path: str | Path, plant, companion, folder: P
     return paths
 
 
-def observe(session, namespace: str, encoding: str = "raw") -> Observer:
+def observe(session, namespace: str, frames: FrameOutput = FrameOutput()) -> Observer:
     """An :class:`Observer` of the run's truth, steps, features, events and frames on ``session``."""
-    obs = Observer(encoding)
+    stream = frames.stream(namespace)
+    obs = Observer(stream)
     session.declare_subscriber(topics.truth_pose(namespace), obs.subscriber(obs.truth))
     session.declare_subscriber(topics.truth_steps(namespace), obs.on_steps)
-    session.declare_subscriber(topics.camera_image(namespace), obs.on_frame)
+    image_key = subscription_key(stream.domain_id, stream.image, stream.image_type) if stream.encoding == "ros2" else stream.image
+    session.declare_subscriber(image_key, obs.on_frame)
     session.declare_subscriber(topics.companion_features(namespace), obs.subscriber(obs.features))
     session.declare_subscriber(topics.plant_events(namespace), obs.subscriber(obs.events))
     return obs
@@ -314,7 +319,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
 
     try:
         with open_session(**observer_conf) as session:
-            obs = observe(session, namespace, plant.frames.encoding)
+            obs = observe(session, namespace, plant.frames)
             cpus = _placement(options)
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}, cpus=cpus))
             if ardupilot_args is not None:  # the plant steps only when ArduPilot sends servo packets

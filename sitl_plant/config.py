@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from companion.image_wire import ENCODINGS
+from companion.camera_stream import CameraStream
+from companion.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
 from companion.mavlink_url import check_url
 from companion.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
@@ -82,14 +83,31 @@ class Clock:
 
 @dataclass(frozen=True)
 class FrameOutput:
-    """How frames go out: ``raw``, ``jpeg`` or ``ros2`` payloads (see companion.image_wire)."""
+    """How frames go out: ``raw`` or ``jpeg`` on ``<ns>/camera/image``, or ``ros2``: the ROS 2
+    topic ``ros2_topic`` over rmw_zenoh as ``ros2_format`` (an Image encoding such as mono8 or
+    rgb8, or jpeg / png: a CompressedImage on ``<ros2_topic>/compressed``), with its
+    ``camera_info`` (see companion.camera_stream)."""
 
     encoding: Literal["raw", "jpeg", "ros2"] = "raw"
     jpeg_quality: int = 95
+    ros2_topic: str = "/camera/image_raw"
+    ros2_format: str = "mono8"
+    ros2_domain_id: int = 0
 
     def __post_init__(self) -> None:
         if self.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {ENCODINGS}")
+        if self.ros2_format not in ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS:
+            raise ValueError(f"ros2_format must be one of {ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS}")
+        if not 0 <= self.ros2_domain_id <= 232:
+            raise ValueError("ros2_domain_id must be in 0-232 (ROS_DOMAIN_ID)")
+        self.stream("ibvs")  # a bad topic name is a config error
+
+    def stream(self, namespace: str) -> CameraStream:
+        """Where the frames go and how they are encoded."""
+        if self.encoding == "ros2":
+            return CameraStream.of_ros2_topic(self.ros2_topic, self.ros2_domain_id, ros2_format=self.ros2_format)
+        return CameraStream.of_namespace(namespace, self.encoding)
 
 
 @dataclass(frozen=True)

@@ -44,10 +44,11 @@ from contextlib import ExitStack
 
 import zenoh
 
-from companion import __version__, topics
+from companion import __version__, ros2_wire, topics
 from companion.health import StatusFile
 from companion.logs import add_verbosity_flags, configure_logging, level_of, log_event
-from companion.image_wire import CameraInfo, encode_frame
+from companion.image_wire import CameraInfo, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
+from companion.ros2_node import Ros2Node
 from companion.signing import signing_of
 from companion.tomlconfig import ConfigError
 from companion.zenoh_session import open_session
@@ -68,29 +69,36 @@ _REALTIME_MAX_LAG_S = 0.5
 
 
 class CameraPublisher:
-    """Frames, intrinsics and ground-truth pose on Zenoh under ``<ns>/``."""
+    """Frames and intrinsics (this project's keys under ``<ns>/``, or a ROS 2 camera over
+    rmw_zenoh: :class:`~companion.camera_stream.CameraStream`), ground-truth pose, events, steps."""
 
     def __init__(self, session: zenoh.Session, config: PlantConfig):
         ns = config.zenoh.namespace.strip("/")
-        self.encoding = config.frames.encoding
+        self.stream = config.frames.stream(ns)
         self.jpeg_quality = config.frames.jpeg_quality
-        mime = {"raw": "application/octet-stream", "jpeg": "application/octet-stream", "ros2": "application/cdr"}[self.encoding]
         json_encoding = zenoh.Encoding("application/json")
         # lockstep: a frame is never dropped for a busy link (the companion waits for announced
         # frames); real time: a late frame is worth less than the next, as from a real camera
         congestion = zenoh.CongestionControl.BLOCK if config.clock.mode == "lockstep" else zenoh.CongestionControl.DROP
-        self.image = session.declare_publisher(topics.camera_image(ns), encoding=zenoh.Encoding(mime), congestion_control=congestion)
-        self.info = session.declare_publisher(topics.camera_info(ns), encoding=json_encoding)
+        self.ros2_node = None
+        if self.stream.encoding == "ros2":
+            self.ros2_node = Ros2Node(session, "sitl_plant_camera", domain_id=self.stream.domain_id)
+            self.image = self.ros2_node.publisher(self.stream.image, self.stream.image_type, congestion_control=congestion)
+            self.info = self.ros2_node.publisher(self.stream.info, ros2_wire.CAMERA_INFO, ros2_wire.DEFAULT_QOS)
+        else:
+            self.image = session.declare_publisher(self.stream.image, encoding=zenoh.Encoding("application/octet-stream"),
+                                                   congestion_control=congestion)
+            self.info = session.declare_publisher(self.stream.info, encoding=json_encoding)
         self.truth = session.declare_publisher(topics.truth_pose(ns), encoding=json_encoding)
         self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)
         self.steps = session.declare_publisher(topics.truth_steps(ns), encoding=zenoh.Encoding("application/octet-stream"))
         self.rows: list[list[float]] = []
         cam = config.camera
-        self.info_payload = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px).to_json()
+        self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px)
 
     def publish_frame(self, frame) -> None:
-        self.image.put(encode_frame(frame, self.encoding, self.jpeg_quality))
-        self.info.put(self.info_payload)
+        self.image.put(self.stream.encode(frame.image, frame.stamp_ns, frame.seq, self.jpeg_quality))
+        self.info.put(self.stream.encode_info(self.camera_info, frame.stamp_ns))
 
     def publish_truth(self, plant: Plant) -> None:
         s = plant.state
@@ -293,6 +301,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"])
     parser.add_argument("--namespace", help="Zenoh key prefix (default ibvs)")
     parser.add_argument("--frame-encoding", choices=["raw", "jpeg", "ros2"])
+    parser.add_argument("--ros2-format", choices=ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS,
+                        help="with --frame-encoding ros2: the Image encoding, or jpeg/png (CompressedImage)")
     parser.add_argument("--signing-key", help="MAVLink 2 signing key file")
     parser.add_argument("--duration", type=float, help="stop after this much sim time (s)")
     add_verbosity_flags(parser)
@@ -326,6 +336,8 @@ def _apply_flags(config: PlantConfig, args) -> PlantConfig:
     config = dc.replace(config, zenoh=z)
     if args.frame_encoding:
         config = dc.replace(config, frames=dc.replace(config.frames, encoding=args.frame_encoding))
+    if args.ros2_format:
+        config = dc.replace(config, frames=dc.replace(config.frames, ros2_format=args.ros2_format))
     return config
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from companion.image_wire import CameraInfo, Frame, encode_frame
 from companion.frames import quat_enu_flu_to_ned_frd
-from companion.mavlink_io import load_signing_key, mavutil, open_link
+from companion.mavlink_io import load_signing_key, mavutil
 from companion.zenoh_session import open_session
 from sitl_plant.render import Renderer
 from tests.processes import forged_signed_packet, free_port, free_tcp_port, pymavlink_peer, running

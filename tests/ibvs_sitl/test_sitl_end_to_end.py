@@ -47,9 +47,14 @@ def test_case1_torque_mode_converges_and_matches_rates_mode(rates_run):
     assert difference < 1e-6  # measured 3.7e-8 m: float32 setpoints, the rate loop inverted exactly
 
 
-@pytest.mark.parametrize("encoding", ["jpeg", "ros2"])
-def test_case1_with_jpeg_and_ros2_frames(encoding):
-    _assert_case1_converged(_fly(("--encoding", encoding), ("--frame-encoding", encoding)))
+@pytest.mark.parametrize("companion_flags, plant_flags", [
+    (("--encoding", "jpeg"), ("--frame-encoding", "jpeg")),
+    # a ROS 2 camera over rmw_zenoh: sensor_msgs/Image rgb8, and image_transport's compressed JPEG
+    (("--ros2-topic", "/camera/image_raw"), ("--frame-encoding", "ros2", "--ros2-format", "rgb8")),
+    (("--ros2-topic", "/camera/image_raw/compressed"), ("--frame-encoding", "ros2", "--ros2-format", "jpeg")),
+], ids=["jpeg", "ros2-rgb8", "ros2-compressed"])
+def test_case1_with_jpeg_and_ros2_frames(companion_flags, plant_flags):
+    _assert_case1_converged(_fly(companion_flags, plant_flags))
 
 
 def test_case1_level_mode_with_realistic_drag_through_ibvs_sitl(tmp_path):

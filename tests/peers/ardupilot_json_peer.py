@@ -14,7 +14,6 @@ import re
 import socket
 import struct
 import sys
-import time
 
 KEYS = {"timestamp": "", "gyro": "imu", "accel_body": "imu", "position": "", "velocity": "", "quaternion": ""}
 
