@@ -1,4 +1,5 @@
-"""Frame payloads for every encoding, and camera-info records: a frame decodes to a bounded image
+"""Frame payloads for every encoding (ROS 2 Images of several pixel formats and compressed ones
+included), and camera-info records (JSON and CDR): a frame decodes to a bounded image
 or is a FrameError, and the measurement on any decoded image is points or a counted rejection."""
 
 import json
@@ -8,12 +9,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.image_wire import ENCODINGS, MAX_FRAME_PIXELS, CameraInfo, Frame, FrameError, decode_frame, encode_frame
+from companion.camera_stream import CameraStream
+from companion.image_wire import MAX_FRAME_PIXELS, CameraInfo, FrameError, camera_info_from_ros, camera_info_to_ros
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
 from companion.detection import BlobDetector
 from tests.fuzz.conftest import fuzz
 
-_VALID = {enc: encode_frame(Frame(np.full((24, 32), 40, np.uint8), 123, 7), enc) for enc in ENCODINGS}
+_STREAMS = {"raw": CameraStream.of_namespace("ibvs", "raw"), "jpeg": CameraStream.of_namespace("ibvs", "jpeg"),
+            **{f"ros2-{fmt}": CameraStream.of_ros2_topic("/camera/image_raw", ros2_format=fmt)
+               for fmt in ("mono8", "rgb8", "bgra8", "yuv422_yuy2", "jpeg", "png")}}
+_VALID = {name: stream.encode(np.full((24, 32), 40, np.uint8), 123, 7) for name, stream in _STREAMS.items()}
 _EXTRACTOR = FeatureExtractor(Intrinsics(200.0, 200.0, 16.0, 12.0), BlobDetector(), 4)
 
 
@@ -36,13 +41,13 @@ def payload(draw, encoding):
     return bytes(valid)
 
 
-@pytest.mark.parametrize("encoding", ENCODINGS)
+@pytest.mark.parametrize("encoding", sorted(_STREAMS))
 def test_any_payload_is_a_bounded_frame_or_a_frame_error(encoding):
     @fuzz
     @given(data=payload(encoding))
     def check(data):
         try:
-            frame = decode_frame(data, encoding)
+            frame = _STREAMS[encoding].decode(data)
         except FrameError as exc:
             assert str(exc)
             return
@@ -63,3 +68,19 @@ def test_any_camera_info_is_a_valid_record_or_a_frame_error(record):
     except FrameError:
         return
     assert info.width > 0 and info.height > 0 and np.isfinite([info.fx, info.fy, info.cx, info.cy]).all()
+
+
+_VALID_INFO = camera_info_to_ros(CameraInfo(320, 240, 133.0, 133.0, 160.0, 120.0, "plumb_bob", (-0.2, 0.05, 0.0, 0.0, 0.0)))
+
+
+@fuzz
+@given(data=st.one_of(st.binary(max_size=1024), st.builds(
+    lambda i, b, n: _VALID_INFO[:i] + bytes([b]) * n + _VALID_INFO[i + n:],
+    st.integers(0, len(_VALID_INFO) - 1), st.integers(0, 255), st.integers(1, 8))))
+def test_any_cdr_camera_info_is_a_valid_record_or_a_frame_error(data):
+    try:
+        info = camera_info_from_ros(data)
+    except FrameError as exc:
+        assert str(exc)
+        return
+    assert info.width > 0 and info.height > 0 and np.isfinite([info.fx, info.fy, info.cx, info.cy, *info.d]).all()
