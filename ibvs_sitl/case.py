@@ -23,11 +23,12 @@ from companion.moments import Moments, features_from_moments
 from companion.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
+from sitl_plant.wind import WindSettings
 from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
 
 __all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate"]
 
-_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "controller", "level", "timing")
+_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "controller", "level", "timing")
 
 
 @dataclass(frozen=True)
@@ -97,12 +98,14 @@ class Case:
     controller: VirtualSpringGains
     timing: Timing
     level: LevelSettings = field(default_factory=LevelSettings)
+    wind: WindSettings = field(default_factory=WindSettings)
     source: str = field(default="", compare=False)
 
     @property
     def world(self) -> World:
-        """The plant's side of the case: vehicle, rotors, camera, sensing, landmarks, start pose."""
-        return World(self.vehicle, self.rotors, self.camera, self.sensing, self.landmarks, self.start)
+        """The plant's side of the case: vehicle, rotors, camera, sensing, landmarks, start pose, wind."""
+        return World(vehicle=self.vehicle, rotors=self.rotors, camera=self.camera, sensing=self.sensing,
+                     landmarks=self.landmarks, start=self.start, wind=self.wind)
 
     @property
     def controller_mode(self) -> str:
@@ -137,6 +140,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         controller=build(VirtualSpringGains, data.get("controller"), "controller"),
         timing=build(Timing, data.get("timing"), "timing"),
         level=build(LevelSettings, data.get("level"), "level"),
+        wind=world.wind,
         source=source,
     )
 

@@ -2,26 +2,31 @@
 
 Frames: landmarks in the world frame (m, z up); camera offset ``t_c`` in body
 FLU (m); camera axes ``cR_r = diag(1, -1, -1)`` from body FLU (x forward,
-y right, z down along the optical axis). Pixels: ``u = fx X/Z + cx`` (column)
-and ``v = fy Y/Z + cy`` (row).
+y right, z down along the optical axis), turned by ``mount_error_deg`` (roll,
+pitch, yaw about body FLU, deg) where the camera is not mounted where the
+companion believes it is. Pixels: ``u = fx X/Z + cx`` (column) and
+``v = fy Y/Z + cy`` (row).
 
 The paper's "2 pixels ~ 7.5 mm at 0.5 m" fixes ``fx = fy ~ 133 px``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from companion.frames import CAMERA_FROM_BODY, quat_to_matrix
+from companion.frames import CAMERA_FROM_BODY, quat_from_euler, quat_to_matrix
 
 __all__ = ["PinholeCamera"]
 
 
 @dataclass(frozen=True)
 class PinholeCamera:
-    """Intrinsics (px), image size (px) and mounting offset (m, body FLU)."""
+    """Intrinsics (px), image size (px), mounting offset (m, body FLU) and mounting error (deg,
+    roll / pitch / yaw about body FLU; only the plant's camera has one)."""
 
     fx_px: float = 133.0
     fy_px: float = 133.0
@@ -30,12 +35,25 @@ class PinholeCamera:
     width_px: int = 320
     height_px: int = 240
     offset_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_error_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if len(self.mount_error_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.mount_error_deg):
+            raise ValueError("mount_error_deg must be 3 finite angles within +-10 deg")
+
+    @cached_property
+    def camera_from_body(self) -> np.ndarray:
+        """(3, 3) rotation, body FLU -> camera axes, the mounting error included."""
+        if not any(self.mount_error_deg):
+            return CAMERA_FROM_BODY
+        turn = quat_to_matrix(quat_from_euler(*(math.radians(v) for v in self.mount_error_deg)))
+        return CAMERA_FROM_BODY @ turn.T
 
     def points_in_camera(self, landmarks_world_m: np.ndarray, position_m: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """Landmarks (N, 3) expressed in the camera frame (m)."""
         R = quat_to_matrix(quat)
         body = (np.asarray(landmarks_world_m, dtype=float) - position_m) @ R
-        return (body - np.asarray(self.offset_flu_m)) @ CAMERA_FROM_BODY.T
+        return (body - np.asarray(self.offset_flu_m)) @ self.camera_from_body.T
 
     def normalized(self, landmarks_world_m: np.ndarray, position_m: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """Normalized image points (N, 2) ``(X/Z, Y/Z)``; NaN rows for points behind the camera."""

@@ -27,6 +27,7 @@ from sitl_plant.flight_controller import FcParams
 from sitl_plant.imu import ImuNoise
 from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
+from sitl_plant.wind import WindSettings
 from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
 __all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world", "with_autopilot_rules"]
@@ -196,6 +197,7 @@ class PlantConfig:
     gps: GpsSettings = field(default_factory=GpsSettings)
     start: Pose | None = None
     scenario: Scenario = field(default_factory=Scenario)
+    wind: WindSettings = field(default_factory=WindSettings)
 
     @property
     def seed(self) -> int:
@@ -221,8 +223,8 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
     if case_path:
         case = load_toml_with_base(case_path, "case")
         return with_world(config, World.from_case(case), World.scenario_of_case(case))
-    return with_world(config, World(config.vehicle, config.rotors, config.camera, config.sensing, config.landmarks, config.start),
-                      config.scenario)
+    return with_world(config, World(vehicle=config.vehicle, rotors=config.rotors, camera=config.camera, sensing=config.sensing,
+                                    landmarks=config.landmarks, start=config.start, wind=config.wind), config.scenario)
 
 
 def with_autopilot_rules(config: PlantConfig) -> PlantConfig:
@@ -240,4 +242,5 @@ def with_world(config: PlantConfig, world: World, scenario: Scenario) -> PlantCo
     flight controller's mass and gravity follow the vehicle's."""
     fc = dataclasses.replace(config.flight_controller, mass_kg=world.vehicle.mass_kg, gravity_m_s2=world.vehicle.gravity_m_s2)
     return dataclasses.replace(config, vehicle=world.vehicle, rotors=world.rotors, camera=world.camera, sensing=world.sensing,
-                               landmarks=world.landmarks, start=world.start, scenario=scenario, flight_controller=fc)
+                               landmarks=world.landmarks, start=world.start, wind=world.wind, scenario=scenario,
+                               flight_controller=fc)

@@ -12,12 +12,12 @@ from 0 in both cases.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
 from companion.image_wire import Frame
-from companion.frames import gravity_direction, quat_from_euler, quat_multiply
+from companion.frames import gravity_direction
+from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_controller import FlightController, Mode
 from sitl_plant.ground import ground_contact
@@ -25,6 +25,7 @@ from sitl_plant.imu import Imu
 from sitl_plant.mixer import Mixer, RotorLimits
 from sitl_plant.render import Renderer
 from sitl_plant.rigid_body import RigidBodyState, specific_force, step
+from sitl_plant.wind import Wind
 
 __all__ = ["Plant"]
 
@@ -70,17 +71,17 @@ class Plant:
         self.commanded_torque_nm = np.zeros(3)
         self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
-        bias = config.sensing.attitude_bias_deg
-        self._attitude_bias = quat_from_euler(*(math.radians(v) for v in bias)) if any(bias) else None
+        sensing = config.sensing
+        self.attitude_error = AttitudeError(sensing.attitude_bias_deg, sensing.attitude_noise_deg,
+                                            sensing.attitude_noise_time_s, self.step_s, config.seed)
+        self.wind = Wind(config.wind, self.step_s, config.seed)
         self.imu_sample = self.imu.sample(self.state.omega_rad_s, self._rest_specific_force())
 
     @property
     def reported_quat(self) -> np.ndarray:
-        """The attitude the flight controller reports (FLU -> ENU): the truth turned by
-        ``[sensing] attitude_bias_deg``."""
-        if self._attitude_bias is None:
-            return self.state.quat
-        return quat_multiply(self.state.quat, self._attitude_bias)
+        """The attitude the flight controller reports (FLU -> ENU): the truth turned by the
+        ``[sensing]`` attitude bias and noise."""
+        return self.attitude_error.reported(self.state.quat)
 
     @property
     def time_s(self) -> float:
@@ -164,13 +165,14 @@ class Plant:
         self.last_saturated = bool(saturated)
         self.last_thrust_n, self.last_torque_nm = thrust, torque
         before = self.state
-        after = step(before, self.config.vehicle, thrust, torque, dt)
+        after = step(before, self.config.vehicle, thrust, torque, dt, self.wind.advance())
         after, contact = ground_contact(after, self.config.ground.gear_height_m, self.on_ground)
         if contact.touchdown_speed_m_s is not None:
             self.touchdown_speeds_m_s.append(contact.touchdown_speed_m_s)
             self.fc.events.append(f"touchdown at {contact.touchdown_speed_m_s:.2f} m/s")
         self.on_ground = contact.on_ground
         self.k += 1
+        self.attitude_error.advance()
         if self.on_ground:
             self._ground_since_s = self.time_s if self._ground_since_s is None else self._ground_since_s
             if self.fc.armed and self.fc.mode == Mode.AUTO_LAND and self.time_s - self._ground_since_s >= _LAND_DETECT_S:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.frames import CAMERA_FROM_BODY, quat_to_matrix
+from companion.frames import quat_to_matrix
 from sitl_plant.camera import PinholeCamera
 
 __all__ = ["RenderSettings", "Renderer"]
@@ -82,8 +82,8 @@ class Renderer:
     def _camera_from_world(self, position_m: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R, t) with p_cam = R p_world + t."""
         R_wb = quat_to_matrix(quat)
-        R = CAMERA_FROM_BODY @ R_wb.T
-        t = -R @ np.asarray(position_m, dtype=float) - CAMERA_FROM_BODY @ np.asarray(self.camera.offset_flu_m)
+        R = self.camera.camera_from_body @ R_wb.T
+        t = -R @ np.asarray(position_m, dtype=float) - self.camera.camera_from_body @ np.asarray(self.camera.offset_flu_m)
         return R, t
 
     def render(self, position_m: np.ndarray, quat: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:

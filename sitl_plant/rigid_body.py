@@ -9,6 +9,9 @@ Drag (eq. 66), applied in the body frame, component by component::
 
     b1 = d1 |v_b| v_b   (N, d1 in kg/m)         b2 = d2 |omega| omega   (N m, d2 in kg m^2)
 
+with ``v_b`` the velocity relative to the air: the body-frame components of ``v - wind``
+(``wind`` in the world frame, m/s; :mod:`sitl_plant.wind`).
+
 The rotational drag is stiff (d2 = 0.5 with I = 1.2e-3 kg m^2: an explicit
 Euler step of 1 ms diverges above ~2.4 rad/s), so both drags are integrated
 *implicitly*: ``u + (h d / I) |u| u = c`` is solved in closed form for each axis,
@@ -88,19 +91,25 @@ def step(
     thrust_n: float,
     torque_nm: np.ndarray,
     dt_s: float,
+    wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RigidBodyState:
-    """Advance ``state`` by ``dt_s`` under constant thrust (N) and torque (N m, FLU)."""
+    """Advance ``state`` by ``dt_s`` under constant thrust (N) and torque (N m, FLU), in air moving
+    at ``wind_m_s`` (world, m/s)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(state.quat)
     m, g = params.mass_kg, params.gravity_m_s2
     vx, vy, vz = state.velocity_m_s.tolist()
     a = thrust_n / m
-    # predicted world velocity, into the body frame, implicit drag there, back to the world
-    px, py, pz = vx + dt_s * r02 * a, vy + dt_s * r12 * a, vz + dt_s * (r22 * a - g)
+    # predicted velocity relative to the air, into the body frame, implicit drag there, back to
+    # the world and the ground
+    ax_, ay_, az_ = wind_m_s
+    px, py, pz = vx + dt_s * r02 * a - ax_, vy + dt_s * r12 * a - ay_, vz + dt_s * (r22 * a - g) - az_
     beta = dt_s * params.d1_kg_m / m
     ux = _implicit_quadratic_drag(r00 * px + r10 * py + r20 * pz, beta)
     uy = _implicit_quadratic_drag(r01 * px + r11 * py + r21 * pz, beta)
     uz = _implicit_quadratic_drag(r02 * px + r12 * py + r22 * pz, beta)
-    nvx, nvy, nvz = r00 * ux + r01 * uy + r02 * uz, r10 * ux + r11 * uy + r12 * uz, r20 * ux + r21 * uy + r22 * uz
+    nvx = r00 * ux + r01 * uy + r02 * uz + ax_
+    nvy = r10 * ux + r11 * uy + r12 * uz + ay_
+    nvz = r20 * ux + r21 * uy + r22 * uz + az_
     x, y, z = state.position_m.tolist()
     h = 0.5 * dt_s
     position = np.array([x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz)])

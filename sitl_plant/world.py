@@ -17,6 +17,7 @@ from companion.frames import quat_from_euler
 from companion.tomlconfig import build
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
+from sitl_plant.wind import WindSettings
 
 __all__ = ["Pose", "Rotors", "Sensing", "Landmarks", "Scenario", "World", "WORLD_TABLES"]
 
@@ -46,19 +47,25 @@ class Rotors:
 
 @dataclass(frozen=True)
 class Sensing:
-    """Image period (s) and pixel noise s.d. (px) of the landmark measurements; a constant error of
-    the attitude the flight controller reports (roll, pitch, yaw in deg, body FLU: the reported
-    attitude is the true one turned by it), as a real estimator's bias."""
+    """Image period (s) and pixel noise s.d. (px) of the landmark measurements; the error of the
+    attitude the flight controller reports (body FLU; the reported attitude is the true one turned
+    by it), as a real estimator's: a constant bias (roll, pitch, yaw in deg) and a noise of
+    ``attitude_noise_deg`` s.d. per axis, correlated over ``attitude_noise_time_s``
+    (:mod:`sitl_plant.attitude_error`)."""
 
     image_period_s: float = 0.033
     noise_px: float = 0.0
     attitude_bias_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_noise_deg: float = 0.0
+    attitude_noise_time_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not self.image_period_s > 0 or self.noise_px < 0:
             raise ValueError("image_period_s must be > 0 and noise_px >= 0")
         if len(self.attitude_bias_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.attitude_bias_deg):
             raise ValueError("attitude_bias_deg must be 3 finite angles within +-10 deg")
+        if not (0 <= self.attitude_noise_deg <= 5 and self.attitude_noise_time_s > 0):
+            raise ValueError("attitude_noise_deg must be in 0-5 deg and attitude_noise_time_s > 0")
 
 
 @dataclass(frozen=True)
@@ -90,7 +97,7 @@ _DEFAULT_LANDMARKS = ((0.24, 0.03, 0.0), (0.05, 0.12, 0.0), (-0.22, 0.04, 0.0), 
 
 @dataclass(frozen=True)
 class World:
-    """The physical tables: ``[vehicle] [rotors] [camera] [sensing] [landmarks]`` and an optional ``[start]``."""
+    """The physical tables: ``[vehicle] [rotors] [camera] [sensing] [landmarks] [wind]`` and an optional ``[start]``."""
 
     vehicle: RigidBodyParams = field(default_factory=RigidBodyParams)
     rotors: Rotors = field(default_factory=lambda: Rotors(min_thrust_n=0.0, max_thrust_n=6.0))
@@ -98,6 +105,7 @@ class World:
     sensing: Sensing = field(default_factory=Sensing)
     landmarks: Landmarks = field(default_factory=lambda: Landmarks(_DEFAULT_LANDMARKS))
     start: Pose | None = None
+    wind: WindSettings = field(default_factory=WindSettings)
 
     @classmethod
     def from_case(cls, data: dict) -> World:
@@ -113,4 +121,4 @@ class World:
 
 
 WORLD_TABLES = {"vehicle": RigidBodyParams, "rotors": Rotors, "camera": PinholeCamera, "sensing": Sensing,
-                "landmarks": Landmarks, "start": Pose}
+                "landmarks": Landmarks, "start": Pose, "wind": WindSettings}

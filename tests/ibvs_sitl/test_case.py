@@ -77,6 +77,6 @@ def test_plant_config_file_loads_and_rejects_unknown_keys(tmp_path):
     bad.write_text("[clock]\nstep_s = 0.0015\n")
     with pytest.raises(ConfigError, match="whole number of milliseconds"):
         load_plant_config(bad)
-    bad.write_text("[wind]\nspeed = 3\n")
+    bad.write_text("[weather]\nspeed = 3\n")
     with pytest.raises(ConfigError, match="unknown table"):
         load_plant_config(bad)
