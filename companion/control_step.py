@@ -41,7 +41,8 @@ from companion.controller import virtual_spring_control
 from companion.frames import gravity_direction
 from companion.gravity import ComplementaryGravity
 from companion.jacobian import body_jacobian
-from companion.level import FeatureRateFilter, damped_features, level_features, level_height, level_jacobian
+from companion.level import (ErrorIntegral, FeatureRateFilter, bounded_error, damped_features, lateral_error_limit_m,
+                             level_features, level_height, level_jacobian)
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
 from companion.supervisor import Supervisor
@@ -120,6 +121,11 @@ class ControlStep:
         self._offset = np.array(c.camera.offset_flu_m, dtype=float)
         self._gravity_filter = ComplementaryGravity(c.gravity.accel_gain_1_s)
         self._rates = FeatureRateFilter(c.level.rate_alpha, c.level.rate_beta)
+        self._integral = ErrorIntegral(c.level)
+        self._saturated = (False, False)
+        g = c.controller
+        self._lateral_max_m = lateral_error_limit_m(c.level.max_tilt_rad, g.k_spring, g.mass_kg, g.gravity_m_s2) \
+            if c.level.max_tilt_rad > 0 else 0.0
         self._vertical = VerticalSpeed(c.controller.gravity_m_s2)
         self._view: _View | None = None
         self._version_seen = 0
@@ -152,8 +158,15 @@ class ControlStep:
         if y is None:
             raise DegeneratePointSet("no gravity direction yet for the level view")
         s, P = level_features(points, y, t.z_star_m, t.a_star, self._offset)
-        self._vertical.on_height(float(s[2]), stamp_ns * 1e-9)
-        return damped_features(s, self._rates.update(s, stamp_ns * 1e-9), self.config.level), P
+        stamp_s = stamp_ns * 1e-9
+        self._vertical.on_height(float(s[2]), stamp_s)
+        level = self.config.level
+        error = damped_features(s, self._rates.update(s, stamp_s), level) - self.s_star
+        error[3] = s[3] - self.s_star[3]
+        if self._integral.enabled:
+            error = error + self._integral.update(s - self.s_star, stamp_s, self._saturated)
+        error, self._saturated = bounded_error(error, self._lateral_max_m, level.max_vertical_error_m)
+        return self.s_star + error, P
 
     def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:
         if self.config.clock.frame_stamps == "fcu" and measurement.stamp_ns // 1000 > now_us + _FUTURE_FRAME_US:
@@ -192,6 +205,7 @@ class ControlStep:
             self._view, self._version_seen = None, version
             self._rates.reset()
             self._vertical.reset()
+            self._integral.reset()
             self.supervisor.on_fcu_restart()
         if self._last_imu_us is None or t_us < self._last_imu_us:
             dt = _DEFAULT_DT_S
@@ -207,6 +221,8 @@ class ControlStep:
             self._rejected = False
             new_features, problem = self._take_frame(latest, y, t_us)
         decision = self.supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
+        if decision.output != "control":  # the target is lost (or not yet found): what was integrated is stale
+            self._integral.reset()
         command = None
         if decision.output != "none":
             command, problem = self._command(decision.output, imu, y, problem, attitude_q_enu_flu)

@@ -18,6 +18,21 @@ Two changes to the paper's eq. 56, nothing else (derivation: ``docs/level-mode.m
    an alpha-beta (steady-state constant-velocity Kalman) filter, and the errors
    fed to eq. 56 become ``ds + tau * ds/dt`` (``tau_lateral_s`` for x_n, y_n;
    ``tau_vertical_s`` for a_n): a spring-damper in each translation.
+
+Two optional additions, for a vehicle that is not the paper's ideal one:
+
+3. **Integral action** (``integral_lateral_1_s``, ``integral_vertical_1_s``: ``k_i``): the error
+   becomes ``ds + tau ds/dt + k_i int ds dt``, so a constant force (an attitude-estimate bias
+   tilting the thrust, a steady wind, a thrust-model error) leaves no steady offset. The integral
+   integrates only near the goal (``integral_zone_m``: the transient of a far start is the
+   spring's job, not the integral's), is bounded (``integral_limit_m``), is frozen in a channel
+   while that channel's spring is saturated (conditional integration: no wind-up), and is
+   cleared whenever the target is lost.
+4. **A bounded spring** (``max_tilt_rad``, ``max_vertical_error_m``): the lateral error vector is
+   scaled to at most ``k tan(max_tilt) / (m g)``, which is the tilt limit through eq. 56's torque
+   balance, and the vertical error is clipped, so a far start cannot ask for more tilt or thrust
+   than the rotors give. The result is a saturated PD(I) on each translation, which is globally
+   stable on a double integrator (``docs/level-mode.md``).
 """
 
 from __future__ import annotations
@@ -32,22 +47,34 @@ from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
 
 __all__ = ["LevelSettings", "leveling_rotation", "gravity_aligned_points", "level_jacobian", "level_features",
-           "FeatureRateFilter", "damped_features"]
+           "FeatureRateFilter", "damped_features", "ErrorIntegral", "bounded_error", "lateral_error_limit_m"]
 
 
 @dataclass(frozen=True)
 class LevelSettings:
-    """``enabled`` selects the level mode; damping times (s); alpha-beta filter gains (0-1, 0-2)."""
+    """``enabled`` selects the level mode; damping times (s); alpha-beta filter gains (0-1, 0-2);
+    integral gains (1/s, 0 = none) and the integral's bound (m of feature error); the spring's
+    bounds: the tilt it may ask for (rad) and the vertical error it may act on (m); 0 = unbounded."""
 
     enabled: bool = False
     tau_lateral_s: float = 0.8
     tau_vertical_s: float = 1.5
     rate_alpha: float = 0.5
     rate_beta: float = 0.2
+    integral_lateral_1_s: float = 0.0
+    integral_vertical_1_s: float = 0.0
+    integral_limit_m: float = 0.5
+    integral_zone_m: float = 0.25
+    max_tilt_rad: float = 0.0
+    max_vertical_error_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.tau_lateral_s < 0 or self.tau_vertical_s < 0:
             raise ValueError("damping times must be >= 0")
+        if min(self.integral_lateral_1_s, self.integral_vertical_1_s, self.integral_limit_m, self.integral_zone_m) < 0:
+            raise ValueError("integral gains, integral_limit_m and integral_zone_m must be >= 0")
+        if not (0 <= self.max_tilt_rad < 1.4 and self.max_vertical_error_m >= 0):
+            raise ValueError("max_tilt_rad must be in [0, 1.4) rad and max_vertical_error_m >= 0")
         if not (0 < self.rate_alpha <= 1 and 0 < self.rate_beta < 4 - 2 * self.rate_alpha):
             raise ValueError("alpha-beta filter needs 0 < alpha <= 1 and 0 < beta < 4 - 2 alpha (stability)")
 
@@ -124,6 +151,64 @@ def damped_features(s: np.ndarray, rate: np.ndarray, settings: LevelSettings) ->
     """``s + tau * ds/dt`` for x_n, y_n (tau_lateral_s) and a_n (tau_vertical_s); alpha unchanged."""
     tau = np.array([settings.tau_lateral_s, settings.tau_lateral_s, settings.tau_vertical_s, 0.0])
     return np.asarray(s, dtype=float) + tau * np.asarray(rate, dtype=float)
+
+
+class ErrorIntegral:
+    """``int (s - s*) dt`` (m s) of x_n, y_n and a_n over frames, bounded per channel to
+    ``limit_m / k_i``; a channel is integrated only while its error is within ``zone_m`` (the
+    lateral one as a vector) and its spring was not saturated (no wind-up); a gap of more than 1 s
+    between frames, or :meth:`reset`, clears it."""
+
+    def __init__(self, settings: LevelSettings):
+        self.gains = (settings.integral_lateral_1_s, settings.integral_lateral_1_s, settings.integral_vertical_1_s)
+        self.limit_m = settings.integral_limit_m
+        self.zone_m = settings.integral_zone_m
+        self.value = [0.0, 0.0, 0.0]
+        self.stamp_s: float | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return any(self.gains)
+
+    def reset(self) -> None:
+        self.value, self.stamp_s = [0.0, 0.0, 0.0], None
+
+    def update(self, error: np.ndarray, stamp_s: float, saturated: tuple[bool, bool]) -> np.ndarray:
+        """Fold in one frame's error (4,; alpha ignored); ``saturated``: (lateral, vertical) springs
+        at their bound on the last frame. Returns ``k_i * integral`` (4,; m; alpha 0)."""
+        if self.stamp_s is not None and 0 < stamp_s - self.stamp_s <= 1.0:
+            dt = stamp_s - self.stamp_s
+            far = (math.hypot(float(error[0]), float(error[1])) > self.zone_m, abs(float(error[2])) > self.zone_m)
+            frozen_by_axis = (saturated[0] or far[0], saturated[0] or far[0], saturated[1] or far[1])
+            for i, (k, frozen) in enumerate(zip(self.gains, frozen_by_axis)):
+                if k > 0 and not frozen:
+                    bound = self.limit_m / k
+                    self.value[i] = min(bound, max(-bound, self.value[i] + float(error[i]) * dt))
+        elif self.stamp_s is not None and stamp_s - self.stamp_s > 1.0:
+            self.value = [0.0, 0.0, 0.0]
+        self.stamp_s = stamp_s
+        return np.array([k * v for k, v in zip(self.gains, self.value)] + [0.0])
+
+
+def lateral_error_limit_m(max_tilt_rad: float, k_spring: tuple[float, float, float], mass_kg: float, gravity_m_s2: float) -> float:
+    """The lateral feature error (m) at which eq. 56 in the level view asks for ``max_tilt_rad``:
+    its torque balance at rest, ``k sin(tilt) = m g dx cos(tilt)`` (the weaker lateral spring)."""
+    return min(k_spring[0], k_spring[1]) * math.tan(max_tilt_rad) / (mass_kg * gravity_m_s2)
+
+
+def bounded_error(error: np.ndarray, lateral_max_m: float, vertical_max_m: float) -> tuple[np.ndarray, tuple[bool, bool]]:
+    """``error`` (4,) with its lateral part (x_n, y_n) scaled to a norm of at most ``lateral_max_m``
+    and its vertical part (a_n) clipped to ``+-vertical_max_m`` (0: unbounded); and whether each
+    bound acted."""
+    out = np.array(error, dtype=float)
+    lateral = math.hypot(out[0], out[1])
+    lateral_hit = lateral_max_m > 0 and lateral > lateral_max_m
+    if lateral_hit:
+        out[:2] *= lateral_max_m / lateral
+    vertical_hit = vertical_max_m > 0 and abs(out[2]) > vertical_max_m
+    if vertical_hit:
+        out[2] = math.copysign(vertical_max_m, out[2])
+    return out, (lateral_hit, vertical_hit)
 
 
 def level_height(points: np.ndarray, gravity_dir_flu: np.ndarray, z_star_m: float, a_star: float) -> float:

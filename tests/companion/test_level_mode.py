@@ -98,3 +98,58 @@ def test_case1_level_in_process_converges_without_a_limit_cycle():
     run = simulate(load_case(CASES / "case1-level.toml"))
     assert convergence_time(run) is not None and convergence_time(run) <= 15.0
     assert residual_p2p(run) <= 0.01
+
+
+# ---- integral action and the bounded spring ------------------------------------------------------
+def test_the_integral_integrates_near_the_goal_only_is_bounded_and_freezes_a_saturated_channel():
+    from companion.level import ErrorIntegral
+
+    settings = LevelSettings(enabled=True, integral_lateral_1_s=0.5, integral_vertical_1_s=0.25, integral_limit_m=0.1,
+                             integral_zone_m=0.2)
+    integral = ErrorIntegral(settings)
+    error = np.array([0.02, -0.01, 0.04, 0.3])
+    out = [integral.update(error, 0.1 * k, (False, False)) for k in range(11)]  # 1 s of 10 Hz frames
+    assert np.allclose(out[-1], [0.5 * 0.02, 0.5 * -0.01, 0.25 * 0.04, 0.0])  # k_i * e * 1 s; alpha never
+    for k in range(11, 200):  # 18 s more: the bound (limit_m, in metres of error) holds
+        out = integral.update(error, 0.1 * k, (False, False))
+    assert out[0] == pytest.approx(0.1) and out[2] == pytest.approx(0.1) and abs(out[1]) < 0.1
+    frozen = integral.update(-error, 20.0, (True, True))
+    assert np.allclose(frozen, out)  # a saturated spring's channel is not integrated (no wind-up)
+    far = integral.update(np.array([0.3, 0.0, 0.5, 0.0]), 20.1, (False, False))
+    assert np.allclose(far, out)  # outside the zone: the transient is the spring's job
+    assert np.allclose(integral.update(error, 25.0, (False, False)), 0.0)  # a 5 s gap between frames clears it
+    integral.reset()
+    assert integral.value == [0.0, 0.0, 0.0]
+
+
+def test_the_bounded_spring_keeps_the_direction_and_caps_the_size():
+    from companion.level import bounded_error, lateral_error_limit_m
+
+    limit = lateral_error_limit_m(0.5, (20.0, 20.0, 20.0), 0.9, 9.81)
+    assert limit == pytest.approx(20.0 * math.tan(0.5) / (0.9 * 9.81))  # k sin(tilt) = m g dx cos(tilt), eq. 56 at rest
+    out, hit = bounded_error(np.array([3.0, -4.0, -7.0, 0.2]), limit, 2.0)
+    assert hit == (True, True)
+    assert math.hypot(out[0], out[1]) == pytest.approx(limit) and out[0] / out[1] == pytest.approx(-0.75)
+    assert out[2] == -2.0 and out[3] == 0.2
+    small, hit = bounded_error(np.array([0.01, 0.02, 0.03, 0.0]), limit, 2.0)
+    assert hit == (False, False) and np.array_equal(small, [0.01, 0.02, 0.03, 0.0])
+    assert np.array_equal(bounded_error(np.array([9.0, 9.0, 9.0, 0.0]), 0.0, 0.0)[0], [9.0, 9.0, 9.0, 0.0])
+
+
+def test_the_bounded_spring_asks_eq_56_for_no_more_than_the_tilt_limit():
+    """Eq. 56 in the level view, at rest and level with a large lateral error bounded to the limit:
+    the torque balance k sin(tilt) = m g dx cos(tilt) puts the equilibrium tilt at the limit."""
+    from companion.controller import VirtualSpringGains, virtual_spring_control
+    from companion.level import bounded_error, lateral_error_limit_m
+
+    gains = VirtualSpringGains(mass_kg=0.9, k_spring=(20.0, 20.0, 20.0))
+    limit = lateral_error_limit_m(0.5, gains.k_spring, gains.mass_kg, gains.gravity_m_s2)
+    s_star = np.array([0.0, 0.0, 0.5, 0.0])
+    P = np.zeros((4, 6))
+    P[0, 0] = P[1, 1] = -1.0  # the level view: dx_n = -p_x (translation columns only matter here)
+    error, _ = bounded_error(np.array([-5.0, 0.0, 0.0, 0.0]), limit, 0.0)
+    tilts = np.linspace(-1.0, 1.0, 4001)
+    torques = [virtual_spring_control(s_star + error, P, s_star, np.array([math.sin(t), 0.0, -math.cos(t)]),
+                                      np.zeros(3), gains).torque_nm[1] for t in tilts]  # gravity in a pitched body
+    crossings = tilts[1:][np.diff(np.asarray(torques) > 0)]
+    assert len(crossings) == 1 and abs(crossings[0]) == pytest.approx(0.5, abs=0.01)

@@ -2,7 +2,8 @@
 
 usage: frame_subscriber.py CONNECT_ENDPOINT NAMESPACE ENCODING SECONDS [ZENOH_CONFIG_FILE]
 Prints one JSON object: wall and sim frame rates, bad frames, camera info, and
-the blob centroids (px) of the last frame.
+the blob centroids (px) of the last frame. ENCODING ros2: the plant's default ROS 2 camera
+(/camera/image_raw and /camera/camera_info over rmw_zenoh, any type hash).
 """
 
 import json
@@ -10,9 +11,11 @@ import sys
 import threading
 import time
 
-from companion import topics
+from companion import ros2_wire
+from companion.camera_stream import CameraStream
 from companion.detection import BlobDetector
-from companion.image_wire import CameraInfo, FrameError, decode_frame
+from companion.image_wire import FrameError
+from companion.ros2_node import subscription_key
 from companion.zenoh_session import open_session
 
 
@@ -21,10 +24,15 @@ def main() -> int:
     zenoh_config = sys.argv[5] if len(sys.argv) > 5 else ""
     frames, bad, info = [], [0], {}
     lock = threading.Lock()
+    stream = CameraStream.of_ros2_topic("/camera/image_raw") if encoding == "ros2" else CameraStream.of_namespace(ns, encoding)
+    image_key, info_key = stream.image, stream.info
+    if encoding == "ros2":
+        image_key = subscription_key(0, stream.image, stream.image_type)
+        info_key = subscription_key(0, stream.info, ros2_wire.CAMERA_INFO)
 
     def on_image(sample):
         try:
-            frame = decode_frame(sample.payload.to_bytes(), encoding)
+            frame = stream.decode(sample.payload.to_bytes())
         except FrameError:
             bad[0] += 1
             return
@@ -32,11 +40,14 @@ def main() -> int:
             frames.append((time.monotonic(), frame))
 
     def on_info(sample):
-        info.update(json.loads(sample.payload.to_bytes()))
+        try:
+            info.update(stream.decode_info(sample.payload.to_bytes()).__dict__)
+        except FrameError:
+            bad[0] += 1
 
     with open_session("peer", connect=[endpoint], config_file=zenoh_config) as session:
-        session.declare_subscriber(topics.camera_image(ns), on_image)
-        session.declare_subscriber(topics.camera_info(ns), on_info)
+        session.declare_subscriber(image_key, on_image)
+        session.declare_subscriber(info_key, on_info)
         deadline = time.monotonic() + 20.0
         while not frames and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -53,7 +64,7 @@ def main() -> int:
     centroids = BlobDetector().detect(got[-1][1].image)
     print(json.dumps({
         "rate_hz": (len(got) - 1) / wall, "sim_rate_hz": (len(got) - 1) / sim, "bad_frames": bad[0],
-        "info": CameraInfo.from_json(json.dumps(info).encode()).__dict__ if info else {}, "centroids_px": centroids.tolist(),
+        "info": {**info, "d": list(info.get("d", ()))}, "centroids_px": centroids.tolist(),
     }))
     return 0
 

@@ -257,14 +257,14 @@ def test_a_signed_packet_replayed_on_another_link_or_to_a_restarted_plant_is_ref
         peer.close()
     assert "replayed" in proc.output()
     with running(args) as proc:  # the same key, the same (default) state file
+        peer = gcs_link(onboard, system=250, signing_key=key)  # up (a slow start must not eat the replays)
+        hello(peer)
         thief = gcs_link(onboard, system=251)
         for _ in range(3):
             thief.write(disarm)
             time.sleep(0.2)
         assert _no_ack(thief, mav.MAV_CMD_COMPONENT_ARM_DISARM)
-        peer = gcs_link(onboard, system=250, signing_key=key)  # a genuine new packet is accepted
-        hello(peer)
-        assert _command(peer, 31000).result == mav.MAV_RESULT_UNSUPPORTED
+        assert _command(peer, 31000).result == mav.MAV_RESULT_UNSUPPORTED  # a genuine new packet is accepted
     assert "replayed" in proc.output()
 
 
