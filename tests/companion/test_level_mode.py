@@ -66,7 +66,9 @@ def _lateral_run(k, tau, d1=0.0, seconds=24.0, start=(0.05, 0.0, 0.5)):
     return simulate(dataclasses.replace(
         case, vehicle=dataclasses.replace(case.vehicle, d1_kg_m=d1),
         controller=dataclasses.replace(case.controller, k_spring=(k, k, k)),
-        level=dataclasses.replace(case.level, tau_lateral_s=tau), start=Pose(start, 0.0),
+        # the spring-damper alone, as the analysis has it: no integral, no bounds
+        level=dataclasses.replace(case.level, tau_lateral_s=tau, integral_lateral_1_s=0.0, integral_vertical_1_s=0.0,
+                                  max_tilt_rad=0.0, max_vertical_error_m=0.0), start=Pose(start, 0.0),
         info=dataclasses.replace(case.info, duration_s=seconds)))
 
 

@@ -1,6 +1,8 @@
 """How much a real estimator's attitude bias costs: Case 1 in process with the attitude the flight
 controller reports turned by 0.3 deg of pitch (``[sensing] attitude_bias_deg``), both control laws.
-Neither has integral action, so a constant bias is a constant offset; the test pins its size."""
+The paper's law has no integral action, so a constant bias is a constant offset; the level mode's
+integral action takes it out but for what the bias does to the gravity-aligned view itself
+(a_n * bias = 0.5 m * 5.2 mrad = 2.6 mm)."""
 
 import dataclasses
 
@@ -22,9 +24,9 @@ def _offset(name: str, bias_deg) -> np.ndarray:
     return (run.position_m[late] - run.goal_position_m).mean(axis=0)
 
 
-@pytest.mark.parametrize("name, low_m, high_m", [("case1", 0.04, 0.09), ("case1-level", 0.008, 0.025)])
+@pytest.mark.parametrize("name, low_m, high_m", [("case1", 0.04, 0.09), ("case1-level", 0.001, 0.005)])
 def test_a_03_deg_pitch_bias_becomes_a_steady_offset_along_x(name, low_m, high_m):
     offset = _offset(name, (0.0, 0.3, 0.0))
     print(f"{name}: 0.3 deg pitch bias -> mean offset over the last 5 s {offset.round(4)} m")
-    assert low_m <= -offset[0] <= high_m  # measured: paper 0.062 m, level 0.015 m (docs/ardupilot.md)
+    assert low_m <= -offset[0] <= high_m  # measured: paper 0.062 m, level 0.0029 m (0.015 m without the integral)
     assert abs(offset[1]) < 0.005 and abs(offset[2]) < 0.005
