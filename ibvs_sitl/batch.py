@@ -195,7 +195,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         lines.append(f"| {name} | {r['converged']} | {tc} | {r['final_position_error_m']:.4f} | {r['final_yaw_error_rad']:.4f} | "
                      f"{r['residual_p2p_m']:.4f} | {r['max_tilt_rad']:.3f} | {r['frames_used']}/{r['frames_published']} | {r['wall_time_s']:.1f} |")
     if level_tables:
-        comparison, sweep = level_tables
+        comparison, sweep, robustness = level_tables
         lines += ["", "## Level mode against the paper's (in process)", "",
                   "Beyond the paper (`docs/level-mode.md`): the paper's mode with its d1 = 10 kg/m against the level mode "
                   "at d1 = 10, 0.05 and 0 kg/m; 2 px point noise in Case 6. In-process runs of the same cores "
@@ -203,7 +203,12 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
                   "### Rotor saturation: how far each mode reaches", "",
                   "Rotors limited to 0-6 N each (24 N, thrust-to-weight 2.7, as `configs/plant.toml`); start at the given "
                   "height, offset diagonally, yaw 0.2 pi, goal Point A; paper mode with d1 = 10 and K = 100, level mode "
-                  "with d1 = 0.05 and K = 20; run for 30 s + 2 s per metre of height.", "", sweep]
+                  "with d1 = 0.05 and K = 20 and the bounded spring of case1-level.toml; run for 30 s + 2 s per metre of "
+                  "height.", "", sweep, "",
+                  "### Attitude bias, wind, a far start, image noise (in process)", "",
+                  "The shipped cases of each, both modes (`docs/level-mode.md`): 0.3 deg of pitch bias in the reported "
+                  "attitude; 3 m/s wind with Dryden turbulence and d1 = 0.05 kg/m; 20 m up and 5 m off on 0-6 N rotors; "
+                  "2 px point noise.", "", robustness]
     lines += ["", "## Figures", ""]
     for name in sorted(results):
         if "error" not in results[name]:
@@ -238,10 +243,11 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: 
     report.parent.mkdir(parents=True, exist_ok=True)
     level_tables = None
     if not cases:
-        from ibvs_sitl.level_report import comparison_rows, comparison_table, saturation_sweep, sweep_table
+        from ibvs_sitl.level_report import (comparison_rows, comparison_table, robustness_rows, robustness_table,
+                                            saturation_sweep, sweep_table)
 
         print("level-mode tables (in process) ...", file=sys.stderr)
-        level_tables = (comparison_table(comparison_rows()), sweep_table(saturation_sweep()))
+        level_tables = (comparison_table(comparison_rows()), sweep_table(saturation_sweep()), robustness_table(robustness_rows()))
     _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(Path(c).stem for c in cases), level_tables)
     print(f"wrote {report}", file=sys.stderr)
     return 0 if all("error" not in r for r in results.values()) else 1

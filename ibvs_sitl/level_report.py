@@ -18,7 +18,7 @@ from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 
-__all__ = ["comparison_rows", "comparison_table", "saturation_sweep", "sweep_table"]
+__all__ = ["comparison_rows", "comparison_table", "saturation_sweep", "sweep_table", "robustness_rows", "robustness_table"]
 
 CASES = configs_dir() / "cases"
 ROTOR_LIMITS_N = (0.0, 6.0)  # per rotor, as configs/plant.toml: 24 N total, thrust-to-weight 2.7
@@ -42,7 +42,7 @@ def _measure(case: Case) -> dict:
     t = convergence_time(run)
     return {"converged": t is not None, "t": t, "residual": residual_p2p(run), "peak_thrust": float(run.thrust_n.max()),
             "max_tilt": float(run.tilt_rad.max()), "final": float(run.position_error_m[-1]), "diverged": run.diverged,
-            "saturated": float(run.saturated.mean())}
+            "saturated": float(run.saturated.mean()), "frames_lost": int(run.frames_dropped)}
 
 
 def _measure_all(jobs: list[tuple]) -> list[tuple]:
@@ -74,7 +74,7 @@ def comparison_table(rows) -> str:
     return "\n".join(lines)
 
 
-def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 1.0, 2.0)) -> list[tuple[str, float, float, dict]]:
+def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 2.0, 5.0)) -> list[tuple[str, float, float, dict]]:
     """Start (offset, offset, height) with yaw 0.2 pi -> Point A, rotors limited to 0-6 N each."""
     jobs = []
     for mode, path, d1 in (("paper", CASES / "case1.toml", 10.0), ("level", CASES / "case1-level.toml", 0.05)):
@@ -88,10 +88,29 @@ def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 1.0, 2
 
 
 def sweep_table(rows) -> str:
-    lines = ["| mode | start height (m) | lateral offset (m) | convergence (s) | max tilt (rad) | saturated steps |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| mode | start height (m) | lateral offset (m) | convergence (s) | max tilt (rad) | saturated steps | frames without every landmark |",
+             "|---|---|---|---|---|---|---|"]
     for mode, h, off, r in rows:
-        lines.append(f"| {mode} | {h:g} | {off:g} | {_t(r)} | {r['max_tilt']:.2f} | {r['saturated'] * 100:.1f}% |")
+        lines.append(f"| {mode} | {h:g} | {off:g} | {_t(r)} | {r['max_tilt']:.2f} | {r['saturated'] * 100:.1f}% | {r['frames_lost']} |")
+    return "\n".join(lines)
+
+
+ROBUSTNESS_CASES = ("case1-bias", "case1-bias-level", "case1-wind", "case1-wind-level", "case-far", "case-far-level",
+                    "case6", "case6-level")
+
+
+def robustness_rows() -> list[tuple[str, dict]]:
+    """(case, metrics) of the shipped bias, wind, far-start and noise cases, both modes."""
+    return _measure_all([(name, load_case(CASES / f"{name}.toml")) for name in ROBUSTNESS_CASES])
+
+
+def robustness_table(rows) -> str:
+    lines = ["| case | mode | convergence (s) | final error (cm) | residual p-p (cm) | peak thrust (N) | max tilt (rad) | saturated steps | frames without every landmark |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in rows:
+        mode = "level" if name.endswith("-level") else "paper"
+        lines.append(f"| {name} | {mode} | {_t(r)} | {r['final'] * 100:.2f} | {r['residual'] * 100:.2f} | {r['peak_thrust']:.1f} | "
+                     f"{r['max_tilt']:.2f} | {r['saturated'] * 100:.1f}% | {r['frames_lost']} |")
     return "\n".join(lines)
 
 
@@ -99,3 +118,5 @@ if __name__ == "__main__":
     print(comparison_table(comparison_rows()))
     print()
     print(sweep_table(saturation_sweep()))
+    print()
+    print(robustness_table(robustness_rows()))
