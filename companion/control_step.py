@@ -161,10 +161,11 @@ class ControlStep:
         stamp_s = stamp_ns * 1e-9
         self._vertical.on_height(float(s[2]), stamp_s)
         level = self.config.level
-        error = damped_features(s, self._rates.update(s, stamp_s), level) - self.s_star
+        rate = self._rates.update(s, stamp_s)
+        error = damped_features(s, rate, level) - self.s_star
         error[3] = s[3] - self.s_star[3]
         if self._integral.enabled:
-            error = error + self._integral.update(s - self.s_star, stamp_s, self._saturated)
+            error = error + self._integral.update(s - self.s_star, stamp_s, self._saturated, rate)
         error, self._saturated = bounded_error(error, self._lateral_max_m, level.max_vertical_error_m)
         return self.s_star + error, P
 

@@ -24,14 +24,16 @@ Two optional additions, for a vehicle that is not the paper's ideal one:
 3. **Integral action** (``integral_lateral_1_s``, ``integral_vertical_1_s``: ``k_i``): the error
    becomes ``ds + tau ds/dt + k_i int ds dt``, so a constant force (an attitude-estimate bias
    tilting the thrust, a steady wind, a thrust-model error) leaves no steady offset. The integral
-   integrates only near the goal (``integral_zone_m``: the transient of a far start is the
-   spring's job, not the integral's), is bounded (``integral_limit_m``), is frozen in a channel
+   integrates only near the goal and nearly at rest (within ``integral_zone_m``, moving slower
+   than half of it per second: the transient of a far start is the spring's job, not the
+   integral's), is bounded (``integral_limit_m``), is frozen in a channel
    while that channel's spring is saturated (conditional integration: no wind-up), and is
    cleared whenever the target is lost.
 4. **A bounded spring** (``max_tilt_rad``, ``max_vertical_error_m``): the lateral error vector is
    scaled to at most ``k tan(max_tilt) / (m g)``, which is the tilt limit through eq. 56's torque
-   balance, and the vertical error is clipped, so a far start cannot ask for more tilt or thrust
-   than the rotors give. The result is a saturated PD(I) on each translation, which is globally
+   balance, and the vertical error is clipped (to a quarter of the lateral bound while the
+   lateral one acts: far off to the side it descends slowly, so the landmarks stay in view), so a
+   far start cannot ask for more tilt or thrust than the rotors give. The result is a saturated PD(I) on each translation, which is globally
    stable on a double integrator (``docs/level-mode.md``).
 """
 
@@ -156,8 +158,8 @@ def damped_features(s: np.ndarray, rate: np.ndarray, settings: LevelSettings) ->
 class ErrorIntegral:
     """``int (s - s*) dt`` (m s) of x_n, y_n and a_n over frames, bounded per channel to
     ``limit_m / k_i``; a channel is integrated only while its error is within ``zone_m`` (the
-    lateral one as a vector) and its spring was not saturated (no wind-up); a gap of more than 1 s
-    between frames, or :meth:`reset`, clears it."""
+    lateral one as a vector), it moves slower than ``zone_m / 2`` per second and its spring was
+    not saturated (no wind-up); a gap of more than 1 s between frames, or :meth:`reset`, clears it."""
 
     def __init__(self, settings: LevelSettings):
         self.gains = (settings.integral_lateral_1_s, settings.integral_lateral_1_s, settings.integral_vertical_1_s)
@@ -173,12 +175,19 @@ class ErrorIntegral:
     def reset(self) -> None:
         self.value, self.stamp_s = [0.0, 0.0, 0.0], None
 
-    def update(self, error: np.ndarray, stamp_s: float, saturated: tuple[bool, bool]) -> np.ndarray:
+    def update(self, error: np.ndarray, stamp_s: float, saturated: tuple[bool, bool],
+               rate: np.ndarray | None = None) -> np.ndarray:
         """Fold in one frame's error (4,; alpha ignored); ``saturated``: (lateral, vertical) springs
-        at their bound on the last frame. Returns ``k_i * integral`` (4,; m; alpha 0)."""
+        at their bound on the last frame; ``rate`` (4,; m/s): the features' rates, a channel moving
+        faster than ``zone_m`` per 2 s is still on its way in and is not integrated. Returns
+        ``k_i * integral`` (4,; m; alpha 0)."""
         if self.stamp_s is not None and 0 < stamp_s - self.stamp_s <= 1.0:
             dt = stamp_s - self.stamp_s
-            far = (math.hypot(float(error[0]), float(error[1])) > self.zone_m, abs(float(error[2])) > self.zone_m)
+            far = [math.hypot(float(error[0]), float(error[1])) > self.zone_m, abs(float(error[2])) > self.zone_m]
+            if rate is not None:
+                moving = 0.5 * self.zone_m
+                far[0] = far[0] or math.hypot(float(rate[0]), float(rate[1])) > moving
+                far[1] = far[1] or abs(float(rate[2])) > moving
             frozen_by_axis = (saturated[0] or far[0], saturated[0] or far[0], saturated[1] or far[1])
             for i, (k, frozen) in enumerate(zip(self.gains, frozen_by_axis)):
                 if k > 0 and not frozen:
@@ -196,6 +205,9 @@ def lateral_error_limit_m(max_tilt_rad: float, k_spring: tuple[float, float, flo
     return min(k_spring[0], k_spring[1]) * math.tan(max_tilt_rad) / (mass_kg * gravity_m_s2)
 
 
+_DESCENT_WHILE_FAR = 0.25
+
+
 def bounded_error(error: np.ndarray, lateral_max_m: float, vertical_max_m: float) -> tuple[np.ndarray, tuple[bool, bool]]:
     """``error`` (4,) with its lateral part (x_n, y_n) scaled to a norm of at most ``lateral_max_m``
     and its vertical part (a_n) clipped to ``+-vertical_max_m`` (0: unbounded); and whether each
@@ -205,6 +217,8 @@ def bounded_error(error: np.ndarray, lateral_max_m: float, vertical_max_m: float
     lateral_hit = lateral_max_m > 0 and lateral > lateral_max_m
     if lateral_hit:
         out[:2] *= lateral_max_m / lateral
+    if lateral_hit and vertical_max_m > 0:  # far off to the side: descend slowly, so the landmarks stay in view
+        vertical_max_m = min(vertical_max_m, lateral_max_m * _DESCENT_WHILE_FAR)
     vertical_hit = vertical_max_m > 0 and abs(out[2]) > vertical_max_m
     if vertical_hit:
         out[2] = math.copysign(vertical_max_m, out[2])

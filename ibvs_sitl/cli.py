@@ -183,9 +183,11 @@ def _sweep(args, parser) -> int:
 
 
 def _list_cases() -> int:
-    for name in case_names():
+    names = case_names()
+    width = max(map(len, names))
+    for name in names:
         case = load_case(configs_dir() / "cases" / f"{name}.toml")
-        print(f"{name:<13} {case.controller_mode:<6} {case.info.duration_s:>5.0f} s  {case.info.description}")
+        print(f"{name:<{width}} {case.controller_mode:<6} {case.info.duration_s:>5.0f} s  {case.info.description}")
     return 0
 
 

@@ -119,6 +119,8 @@ def test_the_integral_integrates_near_the_goal_only_is_bounded_and_freezes_a_sat
     assert np.allclose(frozen, out)  # a saturated spring's channel is not integrated (no wind-up)
     far = integral.update(np.array([0.3, 0.0, 0.5, 0.0]), 20.1, (False, False))
     assert np.allclose(far, out)  # outside the zone: the transient is the spring's job
+    moving = integral.update(-error, 20.2, (False, False), rate=np.array([0.2, 0.0, 0.2, 0.0]))
+    assert np.allclose(moving, out)  # still on its way in (faster than zone / 2 per second)
     assert np.allclose(integral.update(error, 25.0, (False, False)), 0.0)  # a 5 s gap between frames clears it
     integral.reset()
     assert integral.value == [0.0, 0.0, 0.0]
@@ -132,7 +134,9 @@ def test_the_bounded_spring_keeps_the_direction_and_caps_the_size():
     out, hit = bounded_error(np.array([3.0, -4.0, -7.0, 0.2]), limit, 2.0)
     assert hit == (True, True)
     assert math.hypot(out[0], out[1]) == pytest.approx(limit) and out[0] / out[1] == pytest.approx(-0.75)
-    assert out[2] == -2.0 and out[3] == 0.2
+    assert out[2] == pytest.approx(-0.25 * limit) and out[3] == 0.2  # far to the side: a quarter of it, descend slowly
+    level, hit = bounded_error(np.array([0.3, 0.4, -7.0, 0.0]), limit, 2.0)
+    assert hit == (False, True) and level[2] == -2.0
     small, hit = bounded_error(np.array([0.01, 0.02, 0.03, 0.0]), limit, 2.0)
     assert hit == (False, False) and np.array_equal(small, [0.01, 0.02, 0.03, 0.0])
     assert np.array_equal(bounded_error(np.array([9.0, 9.0, 9.0, 0.0]), 0.0, 0.0)[0], [9.0, 9.0, 9.0, 0.0])

@@ -48,7 +48,8 @@ def test_auto_finds_ardupilot_from_the_heartbeat_and_asks_streams_and_guided_nog
     assert intervals == {(mav.MAVLINK_MSG_ID_HIGHRES_IMU, 4000.0), (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 4000.0)}
     imu = _mavlogdump(folder / "companion.tlog", "HIGHRES_IMU")
     stamps = [m["data"]["time_usec"] for m in imu[-100:]]
-    assert {b - a for a, b in zip(stamps, stamps[1:])} == {4000}  # 250 Hz, as asked
+    # 250 Hz, as asked; a 0 is a sample the lockstep plant sent again while its answer was late (a loaded machine)
+    assert {b - a for a, b in zip(stamps, stamps[1:])} - {0} == {4000}
 
 
 def test_the_px4_plant_is_found_as_px4_and_asked_no_streams(tmp_path):

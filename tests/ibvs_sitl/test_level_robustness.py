@@ -27,7 +27,7 @@ def test_the_nominal_level_case_still_converges_without_a_residual(nominal):
     _, run = nominal
     t = convergence_time(run)
     print(f"case1-level: converged at {t} s, residual {residual_p2p(run) * 100:.3f} cm")
-    assert t is not None and t <= 15.0  # measured 8.0 s
+    assert t is not None and t <= 15.0  # measured 5.2 s
     assert residual_p2p(run) <= 0.01
 
 
@@ -38,7 +38,7 @@ def test_integral_action_removes_the_offset_of_a_03_deg_attitude_bias():
     offset = np.abs(level.position_m[late] - level.goal_position_m).mean(axis=0)
     print(f"0.3 deg bias: level final {level.position_error_m[-1] * 100:.2f} cm (paper {paper.position_error_m[-1] * 100:.2f} cm), "
           f"level offset {np.round(offset * 100, 2)} cm")
-    assert level.position_error_m[-1] <= 0.01 and residual_p2p(level) <= 0.01  # measured 0.29 cm, 0.05 cm
+    assert level.position_error_m[-1] <= 0.01 and residual_p2p(level) <= 0.01  # measured 0.29 cm, 0.02 cm
     assert paper.position_error_m[-1] > 0.04  # the paper's law: a steady offset (measured 5.6 cm)
 
 
@@ -69,4 +69,5 @@ def test_image_noise_neither_inflates_the_thrust_peak_nor_slows_convergence(nomi
     print(f"2 px noise: thrust peak {noisy.thrust_n.max():.2f} N vs {clean.thrust_n.max():.2f} N ({ratio:.2f}x), "
           f"convergence {t_noisy} s vs {t_clean} s")
     assert ratio <= 1.5  # measured 1.32x (2.5x with the faster rate filter and no bounds)
+    # measured 6.1 s against 5.2 s (5.1-6.2 s over seeds 1-3)
     assert t_noisy is not None and abs(t_noisy - t_clean) <= 0.2 * t_clean
