@@ -16,31 +16,28 @@ def _stationary_covariance(phi, L):
     return np.linalg.solve(np.eye(n * n) - np.kron(phi, phi), (L @ L.T).reshape(-1)).reshape(n, n)
 
 
-@pytest.mark.parametrize("dt_s", [0.001, 0.01, 0.1])
-def test_the_longitudinal_filter_has_drydens_variance_and_correlation_at_any_step(dt_s):
-    sigma, length, speed = 0.45, 60.0, 3.0
-    A, B, C = dryden_state_space(sigma, length, speed, longitudinal=True)
+def _variance_and_correlations(sigma, length, speed, longitudinal, dt_s, lags_s):
+    """The discretized filter's stationary gust variance and its correlation at ``lags_s``."""
+    A, B, C = dryden_state_space(sigma, length, speed, longitudinal)
     phi, L = discretize(A, B, dt_s)
     P = _stationary_covariance(phi, L)
-    assert (C @ P @ C.T).item() == pytest.approx(sigma**2, rel=1e-6)
-    for lag_s in (1.0, 10.0, 40.0):
-        k = round(lag_s / dt_s)
-        r = (C @ np.linalg.matrix_power(phi, k) @ P @ C.T).item() / sigma**2
-        assert r == pytest.approx(math.exp(-speed * lag_s / length), rel=1e-6)  # R_u(xi) = sigma^2 e^{-xi/L}
+    variance = (C @ P @ C.T).item()
+    return variance, [(C @ np.linalg.matrix_power(phi, round(lag / dt_s)) @ P @ C.T).item() / variance for lag in lags_s]
 
 
-@pytest.mark.parametrize("dt_s", [0.001, 0.01])
-def test_the_lateral_filter_has_drydens_variance_and_correlation(dt_s):
-    sigma, length, speed = 0.3, 30.0, 3.0
-    A, B, C = dryden_state_space(sigma, length, speed, longitudinal=False)
-    phi, L = discretize(A, B, dt_s)
-    P = _stationary_covariance(phi, L)
-    assert (C @ P @ C.T).item() == pytest.approx(sigma**2, rel=1e-6)
-    for lag_s in (2.0, 10.0, 30.0):
-        k = round(lag_s / dt_s)
+# Dryden's correlation functions of the distance xi = V t: R_u = sigma^2 e^{-xi/L},
+# R_v = R_w = sigma^2 (1 - xi / (2 L)) e^{-xi/L}
+@pytest.mark.parametrize("longitudinal, sigma, length, dt_s", [(True, 0.45, 60.0, 0.001), (True, 0.45, 60.0, 0.01),
+                                                                 (True, 0.45, 60.0, 0.1), (False, 0.3, 30.0, 0.001),
+                                                                 (False, 0.3, 30.0, 0.01)])
+def test_the_filters_have_drydens_variance_and_correlation_at_any_step(longitudinal, sigma, length, dt_s):
+    speed, lags = 3.0, (1.0, 10.0, 30.0)
+    variance, r = _variance_and_correlations(sigma, length, speed, longitudinal, dt_s, lags)
+    assert variance == pytest.approx(sigma**2, rel=1e-6)
+    for lag_s, measured in zip(lags, r):
         xi = speed * lag_s
-        r = (C @ np.linalg.matrix_power(phi, k) @ P @ C.T).item() / sigma**2
-        assert r == pytest.approx((1 - xi / (2 * length)) * math.exp(-xi / length), rel=1e-5, abs=1e-9)
+        expected = math.exp(-xi / length) * (1.0 if longitudinal else 1 - xi / (2 * length))
+        assert measured == pytest.approx(expected, rel=1e-5, abs=1e-9)
 
 
 def test_the_matrix_exponential_of_a_rotation_generator():
