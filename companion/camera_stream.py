@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from companion import ros2_wire, topics
@@ -74,8 +75,6 @@ class CameraStream:
         if self.encoding == "ros2":
             return encode_ros_image(image, stamp_ns, self.ros2_format, jpeg_quality=jpeg_quality)[1]
         if image.ndim == 3:
-            import cv2
-
             image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         return encode_frame(Frame(image, stamp_ns, seq), self.encoding, jpeg_quality)
 

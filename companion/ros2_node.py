@@ -30,8 +30,8 @@ def subscription_key(domain_id: int, topic: str, msgtype: str) -> str:
 class Ros2Publisher:
     """Puts CDR payloads on a topic's key with the attachment (sequence, wall-clock stamp, GID)."""
 
-    def __init__(self, publisher, gid: bytes, token):
-        self._publisher, self.gid, self._token = publisher, gid, token
+    def __init__(self, publisher, gid: bytes):
+        self._publisher, self.gid = publisher, gid
         self._seq = itertools.count(1)
 
     def put(self, payload: bytes) -> None:
@@ -62,7 +62,7 @@ class Ros2Node:
         reliability = zenoh.Reliability.BEST_EFFORT if qos.reliability == "best_effort" else zenoh.Reliability.RELIABLE
         publisher = self.session.declare_publisher(ros2_wire.topic_key(self.domain_id, topic, msgtype),
                                                    congestion_control=congestion_control, reliability=reliability)
-        return Ros2Publisher(publisher, ros2_wire.entity_gid(token), token)
+        return Ros2Publisher(publisher, ros2_wire.entity_gid(token))
 
     def subscribe(self, topic: str, msgtype: str, callback: Callable, qos: QoS = SENSOR_DATA_QOS):
         """``callback(sample)`` for each sample on ``topic`` (any type hash)."""

@@ -167,7 +167,7 @@ class Attachment:
 def image_type_of_topic(topic: str) -> str:
     """The message type a camera topic carries: image_transport's ``.../compressed`` is a
     CompressedImage, anything else an Image."""
-    return COMPRESSED_IMAGE if _check_topic(topic).endswith("/compressed") or topic.strip("/") == "compressed" else IMAGE
+    return COMPRESSED_IMAGE if ("/" + _check_topic(topic)).endswith("/compressed") else IMAGE
 
 
 def camera_info_topic_of(image_topic: str) -> str:
