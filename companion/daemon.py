@@ -1,7 +1,8 @@
 """``ibvs-companion``: the IBVS daemon next to a flight controller.
 
-Inputs: camera frames on Zenoh (``<ns>/camera/image``: raw, JPEG or ROS 2
-CDR), optionally intrinsics on ``<ns>/camera/info``; the flight controller
+Inputs: camera frames on Zenoh (``<ns>/camera/image``: raw or JPEG, with
+intrinsics on ``<ns>/camera/info``; or a ROS 2 camera over rmw_zenoh, an Image or
+CompressedImage topic and its CameraInfo: :mod:`companion.camera_stream`); the flight controller
 through an :class:`~companion.fcu_link.FcuLink` (MAVLink: HEARTBEAT,
 ATTITUDE_QUATERNION, HIGHRES_IMU, CAMERA_TRIGGER, COMMAND_ACK).
 Outputs: one setpoint per IMU sample, stamped with its time (SET_ATTITUDE_TARGET
