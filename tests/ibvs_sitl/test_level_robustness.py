@@ -38,7 +38,7 @@ def test_integral_action_removes_the_offset_of_a_03_deg_attitude_bias():
     offset = np.abs(level.position_m[late] - level.goal_position_m).mean(axis=0)
     print(f"0.3 deg bias: level final {level.position_error_m[-1] * 100:.2f} cm (paper {paper.position_error_m[-1] * 100:.2f} cm), "
           f"level offset {np.round(offset * 100, 2)} cm")
-    assert level.position_error_m[-1] <= 0.01 and residual_p2p(level) <= 0.01  # measured 0.29 cm, 0.02 cm
+    assert level.position_error_m[-1] <= 0.01 and residual_p2p(level) <= 0.01  # measured 0.30 cm, 0.13 cm
     assert paper.position_error_m[-1] > 0.04  # the paper's law: a steady offset (measured 5.6 cm)
 
 
@@ -47,7 +47,7 @@ def test_wind_and_turbulence_are_held_to_within_3_cm():
     after = run.time_s >= 20.0
     print(f"3 m/s + turbulence: final {run.position_error_m[-1] * 100:.2f} cm, worst after 20 s "
           f"{run.position_error_m[after].max() * 100:.2f} cm, converged at {convergence_time(run)} s")
-    assert run.position_error_m[-1] <= 0.03  # measured 0.37 cm
+    assert run.position_error_m[-1] <= 0.03  # measured 0.84 cm
     assert run.position_error_m[after].max() <= 0.05  # converged (<= 5 cm) by 20 s; measured 3.1 cm
 
 
@@ -57,7 +57,7 @@ def test_a_far_start_on_limited_rotors_converges_within_the_tilt_limit():
           f"saturated {run.saturated.mean() * 100:.1f} % of steps, {run.frames_dropped} frames without every landmark")
     assert convergence_time(run) is not None
     assert run.tilt_rad.max() <= case.level.max_tilt_rad + 1e-3
-    assert run.saturated.mean() <= 0.05  # measured 4.8 %
+    assert run.saturated.mean() <= 0.05  # measured 4.0 %
     assert run.frames_dropped == 0
 
 
@@ -69,5 +69,5 @@ def test_image_noise_neither_inflates_the_thrust_peak_nor_slows_convergence(nomi
     print(f"2 px noise: thrust peak {noisy.thrust_n.max():.2f} N vs {clean.thrust_n.max():.2f} N ({ratio:.2f}x), "
           f"convergence {t_noisy} s vs {t_clean} s")
     assert ratio <= 1.5  # measured 1.32x (2.5x with the faster rate filter and no bounds)
-    # measured 6.1 s against 5.2 s (5.1-6.2 s over seeds 1-3)
+    # measured 6.1 s against 5.2 s (5.2-6.3 s over seeds 1-3)
     assert t_noisy is not None and abs(t_noisy - t_clean) <= 0.2 * t_clean
