@@ -163,7 +163,6 @@ class ControlStep:
         level = self.config.level
         rate = self._rates.update(s, stamp_s)
         error = damped_features(s, rate, level) - self.s_star
-        error[3] = s[3] - self.s_star[3]
         if self._integral.enabled:
             error = error + self._integral.update(s - self.s_star, stamp_s, self._saturated, rate)
         error, self._saturated = bounded_error(error, self._lateral_max_m, level.max_vertical_error_m)

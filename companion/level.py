@@ -26,15 +26,16 @@ Two optional additions, for a vehicle that is not the paper's ideal one:
    tilting the thrust, a steady wind, a thrust-model error) leaves no steady offset. The integral
    integrates only near the goal and nearly at rest (within ``integral_zone_m``, moving slower
    than half of it per second: the transient of a far start is the spring's job, not the
-   integral's), is bounded (``integral_limit_m``), is frozen in a channel
-   while that channel's spring is saturated (conditional integration: no wind-up), and is
-   cleared whenever the target is lost.
+   integral's), is bounded (``integral_limit_m``), is frozen in a channel while that channel's
+   spring is saturated (conditional integration: no wind-up), and is cleared whenever the target
+   is lost.
 4. **A bounded spring** (``max_tilt_rad``, ``max_vertical_error_m``): the lateral error vector is
    scaled to at most ``k tan(max_tilt) / (m g)``, which is the tilt limit through eq. 56's torque
    balance, and the vertical error is clipped (to a quarter of the lateral bound while the
    lateral one acts: far off to the side it descends slowly, so the landmarks stay in view), so a
-   far start cannot ask for more tilt or thrust than the rotors give. The result is a saturated PD(I) on each translation, which is globally
-   stable on a double integrator (``docs/level-mode.md``).
+   far start cannot ask for more tilt or thrust than the rotors give. The result is a saturated
+   PD(I) on each translation, which is globally stable on a double integrator
+   (``docs/level-mode.md``).
 """
 
 from __future__ import annotations

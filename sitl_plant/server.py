@@ -95,10 +95,12 @@ class CameraPublisher:
         self.rows: list[list[float]] = []
         cam = config.camera
         self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px)
+        # JSON intrinsics carry no stamp: encoded once; a ROS 2 CameraInfo is stamped with each frame
+        self.info_payload = None if self.stream.encoding == "ros2" else self.stream.encode_info(self.camera_info)
 
     def publish_frame(self, frame) -> None:
         self.image.put(self.stream.encode(frame.image, frame.stamp_ns, frame.seq, self.jpeg_quality))
-        self.info.put(self.stream.encode_info(self.camera_info, frame.stamp_ns))
+        self.info.put(self.info_payload or self.stream.encode_info(self.camera_info, frame.stamp_ns))
 
     def publish_truth(self, plant: Plant) -> None:
         s = plant.state
