@@ -303,7 +303,8 @@ class Companion:
                         self.report()
                     next_report = now + _REPORT_PERIOD_S
                 self.tick(link, now)
-                self.status.update(state=self.step.supervisor.state.value, setpoints_sent=self.setpoints_sent)
+                if self.status.due():
+                    self.status.update(state=self.step.supervisor.state.value, setpoints_sent=self.setpoints_sent)
                 for event in link.receive(_RECEIVE_WAIT_S):
                     try:
                         self.handle(link, event, time.monotonic())

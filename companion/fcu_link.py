@@ -45,6 +45,7 @@ from companion.config import MavlinkConfig
 from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
 from companion.frames import quat_ned_frd_to_enu_flu
+from companion import mavlink_fastpath
 from companion.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.signing import signing_of
@@ -163,12 +164,13 @@ class MavlinkFcuLink:
         if isinstance(command, RateCommand):
             with_attitude = command.attitude_ned_frd is not None
             q = command.attitude_ned_frd.tolist() if with_attitude else [1.0, 0.0, 0.0, 0.0]
-            self.link.mav.set_attitude_target_send((time_us // 1000) & 0xFFFFFFFF, c.target_system, c.target_component,
-                                                   0 if with_attitude else 128,
-                                                   q, *command.rates_frd_rad_s, command.thrust_norm)
+            mavlink_fastpath.send(self.link, mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, (time_us // 1000) & 0xFFFFFFFF,
+                                  c.target_system, c.target_component, 0 if with_attitude else 128,
+                                  q, *command.rates_frd_rad_s, command.thrust_norm)
         else:
             controls = [*command.torque_frd_norm, command.thrust_norm, 0.0, 0.0, 0.0, 0.0]
-            self.link.mav.set_actuator_control_target_send(time_us, 0, c.target_system, c.target_component, controls)
+            mavlink_fastpath.send(self.link, mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, time_us, 0,
+                                  c.target_system, c.target_component, controls)
 
     def send_request(self, request: str) -> None:
         c = self.config
@@ -208,22 +210,19 @@ class MavlinkFcuLink:
         else:
             time.sleep(min(timeout_s, 0.001))
         events: list[FcuEvent] = []
-        while True:
-            try:
-                msg = self.link.recv_msg()
-            except (OSError, ValueError) as exc:
-                events.append(BadInput(f"link error: {exc}"))
-                return events
-            if msg is None:
-                return events
-            if self.tlog is not None:
-                self.tlog.write(msg)
-            try:
-                event = self._event(msg)
-            except (TypeError, ValueError, AttributeError) as exc:  # a message we cannot read must not stop us
-                event = BadInput(f"{msg.get_type()} unreadable: {type(exc).__name__}: {exc}")
-            if event is not None:
-                events.append(event)
+        try:
+            for msg in mavlink_fastpath.messages(self.link):
+                if self.tlog is not None:
+                    self.tlog.write(msg)
+                try:
+                    event = self._event(msg)
+                except (TypeError, ValueError, AttributeError) as exc:  # a message we cannot read must not stop us
+                    event = BadInput(f"{msg.get_type()} unreadable: {type(exc).__name__}: {exc}")
+                if event is not None:
+                    events.append(event)
+        except (OSError, ValueError) as exc:
+            events.append(BadInput(f"link error: {exc}"))
+        return events
 
     def _event(self, msg) -> FcuEvent | None:
         kind = msg.get_type()

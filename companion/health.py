@@ -28,6 +28,10 @@ class StatusFile:
         self.process, self.period_s = process, period_s
         self._next = 0.0
 
+    def due(self) -> bool:
+        """Whether :meth:`update` would write now (a loop checks this before gathering its state)."""
+        return self.path is not None and time.monotonic() >= self._next
+
     def update(self, **state) -> None:
         now = time.monotonic()
         if self.path is None or now < self._next:

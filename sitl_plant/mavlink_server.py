@@ -51,11 +51,13 @@ from __future__ import annotations
 import logging
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
+from companion import mavlink_fastpath
 from companion.logs import OnceLog, log_event, reason_key
 from companion.mavlink_io import bad_data_reason, mavutil, open_link, px4_custom_mode
 from companion.signing import Signing
@@ -84,6 +86,20 @@ _DATA_STREAMS = {  # REQUEST_DATA_STREAM stream id -> the messages ArduPilot sen
 _SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
             | mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_AHRS)
 _SELF = (1, mav.MAV_COMP_ID_AUTOPILOT1)
+
+_FAST_SEND = {"attitude_quaternion_send": mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "highres_imu_send": mav.MAVLINK_MSG_ID_HIGHRES_IMU,
+              "camera_trigger_send": mav.MAVLINK_MSG_ID_CAMERA_TRIGGER}
+
+
+def _send_message(conn, method: str, args: tuple) -> None:
+    """pymavlink's ``conn.mav.<method>(*args)``; the lockstep exchange's own messages through
+    :func:`companion.mavlink_fastpath.send` (the same bytes)."""
+    msg_id = _FAST_SEND.get(method)
+    if msg_id is None:
+        getattr(conn.mav, method)(*args)
+    else:
+        mavlink_fastpath.send(conn, msg_id, *args)
+
 
 STREAMS = (
     ("HEARTBEAT", "heartbeat"), ("SYSTEM_TIME", "heartbeat"), ("TIMESYNC", "heartbeat"), ("HOME_POSITION", "heartbeat"),
@@ -199,7 +215,7 @@ class MavlinkServer:
     def _send(self, method: str, *args, role: str | None = None) -> None:
         for link in self.links:
             if role is None or link.role == role:
-                getattr(link.conn.mav, method)(*args)
+                _send_message(link.conn, method, args)
 
     def send_statustexts(self) -> None:
         for text in self.plant.fc.events:
@@ -287,6 +303,24 @@ class MavlinkServer:
             self._converted_step = p.k
         return self._converted
 
+    @contextmanager
+    def one_write_per_link(self):
+        """What is sent inside goes out as one write per link: on UDP one datagram per step, as
+        PX4's and ArduPilot's MAVLink modules pack theirs (a receiver parses the packets of a
+        datagram in order). A lockstep step then wakes the companion once, not once per packet."""
+        pending = []
+        for link in self.links:
+            chunks: list[bytes] = []
+            link.conn.write = chunks.append  # pymavlink's send() ends in conn.write(packet)
+            pending.append((link.conn, chunks))
+        try:
+            yield
+        finally:
+            for conn, chunks in pending:
+                del conn.write  # the class's own write again
+                if chunks:
+                    conn.write(b"".join(chunks))
+
     def send_step(self) -> None:
         """Telemetry due at the plant's current step, on each link at its own rates."""
         k = self.plant.k
@@ -299,7 +333,7 @@ class MavlinkServer:
                     if name not in built:
                         built[name] = self._message(name)
                     method, args = built[name]
-                    getattr(link.conn.mav, method)(*args)
+                    _send_message(link.conn, method, args)
                     self.imu_sent |= name == "HIGHRES_IMU" and link.role == "onboard"
         self.send_statustexts()
 
@@ -310,28 +344,24 @@ class MavlinkServer:
             method, args = self._message(name)
             for link in self.links:
                 if link.role == "onboard" and link.every["HIGHRES_IMU"]:
-                    getattr(link.conn.mav, method)(*args)
+                    _send_message(link.conn, method, args)
 
     # ---- in -------------------------------------------------------------------------
     def poll(self) -> int:
         """Handle (and route) every message waiting on every link; returns how many were read."""
         count = 0
         for link in self.links:
-            while True:
-                try:
-                    msg = link.conn.recv_msg()
-                except (OSError, ValueError) as exc:
-                    self._reject(f"link error: {exc}")
-                    break
-                if msg is None:
-                    break
-                count += 1
-                if len(self.links) > 1:
-                    self._route(link, msg)
-                self._handle(link, msg)
-                # what handling this message said goes out before the next message is read, so the
-                # order of ACKs and STATUSTEXTs on the wire never depends on how fast a peer answers
-                self.send_statustexts()
+            try:
+                for msg in mavlink_fastpath.messages(link.conn):
+                    count += 1
+                    if len(self.links) > 1:
+                        self._route(link, msg)
+                    self._handle(link, msg)
+                    # what handling this message said goes out before the next message is read, so the
+                    # order of ACKs and STATUSTEXTs on the wire never depends on how fast a peer answers
+                    self.send_statustexts()
+            except (OSError, ValueError) as exc:
+                self._reject(f"link error: {exc}")
         return count
 
     def _route(self, came_in: Link, msg) -> None:
@@ -483,7 +513,7 @@ class MavlinkServer:
         if name not in _STREAM_NAMES:
             return CommandResult(mav.MAV_RESULT_DENIED, f"message {message_id} cannot be requested")
         method, args = self._message(name)
-        getattr(link.conn.mav, method)(*args)
+        _send_message(link.conn, method, args)
         return CommandResult(mav.MAV_RESULT_ACCEPTED)
 
     def _set_mode(self, base_mode: int, main: int, sub: int) -> CommandResult:

@@ -230,7 +230,8 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
     status = StatusFile(status_file, "sitl-plant")
 
     def report() -> None:
-        status.update(sim_time_s=round(plant.time_s, 3), armed=plant.fc.armed, mode=plant.fc.mode.value)
+        if status.due():
+            status.update(sim_time_s=round(plant.time_s, 3), armed=plant.fc.armed, mode=plant.fc.mode.value)
 
     m = config.mavlink
     signing = signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")
@@ -265,7 +266,8 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
                 if k % truth_every == 0:
                     camera.publish_truth(plant)
 
-            publish()
+            with server.one_write_per_link():
+                publish()
             report()
             pacer.wait_step(plant.k, publish)
             began_s, state = plant.time_s, plant.state

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from companion.frames import floats
 from sitl_plant.flight_controller import AttitudeSetpoint, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.rigid_body import RigidBodyState
 
@@ -37,20 +38,20 @@ _NAN = math.nan
 
 def _setpoint(sp) -> tuple[float, ...]:
     if isinstance(sp, RateSetpoint):
-        return (1.0, *map(float, sp.rates_flu_rad_s), sp.thrust_norm, _NAN)
+        return (1.0, *floats(sp.rates_flu_rad_s), sp.thrust_norm, _NAN)
     if isinstance(sp, AttitudeSetpoint):
-        return (2.0, *map(float, sp.quat_enu_flu), sp.thrust_norm)
+        return (2.0, *floats(sp.quat_enu_flu), sp.thrust_norm)
     if isinstance(sp, TorqueSetpoint):
-        return (3.0, *map(float, sp.torque_flu_norm), sp.thrust_norm, _NAN)
+        return (3.0, *floats(sp.torque_flu_norm), sp.thrust_norm, _NAN)
     return (0.0, _NAN, _NAN, _NAN, _NAN, _NAN)
 
 
 def step_row(time_s: float, state: RigidBodyState, plant) -> list[float]:
     """The row of the step that began at ``time_s`` in ``state``; call after ``plant.advance()``."""
     fc = plant.fc
-    return [time_s, *map(float, state.position_m), *map(float, state.velocity_m_s), *map(float, state.quat),
-            *map(float, state.omega_rad_s), float(plant.commanded_thrust_n), *map(float, plant.commanded_torque_nm),
-            float(plant.last_thrust_n), *map(float, plant.last_torque_nm), float(plant.last_saturated),
+    return [time_s, *floats(state.position_m), *floats(state.velocity_m_s), *floats(state.quat),
+            *floats(state.omega_rad_s), float(plant.commanded_thrust_n), *floats(plant.commanded_torque_nm),
+            float(plant.last_thrust_n), *floats(plant.last_torque_nm), float(plant.last_saturated),
             float(fc.armed), float(fc.mode == Mode.OFFBOARD), *_setpoint(fc.setpoint)]
 
 
