@@ -48,3 +48,44 @@ def test_plant_step_with_mixer(benchmark):
         return step(state, params, thrust, torque, 1e-3)
 
     benchmark(one)
+
+
+class _Sink:
+    def write(self, buf):
+        pass
+
+
+def _imu_frame() -> bytes:
+    from companion.mavlink_io import mavutil
+
+    packer = mavutil.mavlink.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
+    return bytes(packer.highres_imu_encode(1_000_000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 1013.25, 0, 0, 20.0, 63).pack(packer))
+
+
+@pytest.mark.parametrize("reader", ["fastpath", "pymavlink"])
+def test_reading_a_highres_imu_packet(benchmark, reader):
+    """The lockstep exchange's largest message, read by the fast path and by pymavlink's parser."""
+    from companion import mavlink_fastpath
+    from companion.mavlink_io import mavutil
+
+    frame = _imu_frame()
+    parser = mavutil.mavlink.MAVLink(None)
+    read = mavlink_fastpath.decode_frame if reader == "fastpath" else parser.parse_char
+    assert read(frame).get_type() == "HIGHRES_IMU"
+    benchmark(read, frame)
+
+
+@pytest.mark.parametrize("writer", ["fastpath", "pymavlink"])
+def test_sending_a_set_attitude_target(benchmark, writer):
+    from companion import mavlink_fastpath
+    from companion.mavlink_io import mavutil
+
+    class Link:
+        mav = mavutil.mavlink.MAVLink(_Sink(), srcSystem=245, srcComponent=190)
+        write = _Sink().write
+
+    args = (1000, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], 0.1, -0.2, 0.05, 0.41)
+    if writer == "fastpath":
+        benchmark(mavlink_fastpath.send, Link, mavutil.mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, *args)
+    else:
+        benchmark(Link.mav.set_attitude_target_send, *args)
