@@ -9,7 +9,7 @@ sim second), and its link by ``wall_s`` (monotonic): no message at all for
 ``fcu_timeout_s`` of wall time is a dead link whatever its clock says.
 
     WAIT_FCU -> WAIT_FEATURES -> STREAMING -(stream_before_offboard_s)-> OFFBOARD_PENDING
-      -(a heartbeat in the offboard mode)-> ARM_PENDING -> ACTIVE
+      -(a heartbeat in the offboard mode)-> ARM_PENDING -(a heartbeat armed)-> ACTIVE
       -(features older than stale_land_s, or the loop latency too high for as long)-> LANDING
     any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
     ACTIVE -(a heartbeat out of the offboard mode, or disarmed)-> DONE
@@ -21,10 +21,11 @@ The companion never takes a vehicle back: once the flight controller has left th
 companion sends nothing more (DONE) until the flight controller restarts (its clock starts again)
 or the daemon does. LANDING and DONE survive a heartbeat loss.
 
-The offboard mode counts as granted only when a heartbeat shows it: an accepted
-ACK alone is not enough (PX4 acknowledges OFFBOARD it then does not enter); after
-an accepted ACK the supervisor asks for a heartbeat (``heartbeat`` request), and
-a heartbeat in another mode after that sends the mode request again.
+The offboard mode and the armed state count as granted only when a heartbeat shows
+them: an accepted ACK alone is not enough (PX4 acknowledges OFFBOARD it then does
+not enter when no setpoints stream); after an accepted ACK the supervisor asks for
+a heartbeat (``heartbeat`` request), and a heartbeat in another mode, or disarmed,
+after that sends the request again.
 
 Output while streaming: ``control`` with fresh features; ``hold`` (level, the
 weight carried and the vertical speed braked: eq. 56 with ``s = s*`` plus
@@ -157,6 +158,11 @@ class Supervisor:
                 self._go(State.ACTIVE, "offboard mode confirmed by the heartbeat (arming left to the pilot)")
         elif self.state == State.OFFBOARD_PENDING and offboard is False and self._pending == ("heartbeat",):
             self._pending = ("offboard",)  # acknowledged, yet not in the mode: ask again
+        if self.state == State.ARM_PENDING and armed:
+            self._go(State.ACTIVE, "armed, confirmed by the heartbeat")
+            self._pending = ()
+        elif self.state == State.ARM_PENDING and armed is False and self._pending == ("heartbeat",):
+            self._pending = ("arm",)  # acknowledged, yet not armed: ask again
 
     @property
     def last_heartbeat_wall_s(self) -> float | None:
@@ -213,7 +219,7 @@ class Supervisor:
         if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:
             self._pending, self._last_request = ("heartbeat",), -1e9  # the heartbeat confirms the mode
         elif request == "arm" and self.state == State.ARM_PENDING and accepted:
-            self._go(State.ACTIVE, "armed")
+            self._pending, self._last_request = ("heartbeat",), -1e9  # the heartbeat confirms it
         elif request == "land" and accepted:
             self._pending = ()
 

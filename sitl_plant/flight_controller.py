@@ -21,11 +21,15 @@ Actuation models, so a companion can invert them exactly:
   per axis (FLU; ``torque_max_nm`` holds the roll, pitch, yaw magnitudes), ``u``
   in [-1, 1].
 
-Offboard rules (PX4's): OFFBOARD is refused unless setpoints have streamed
-at more than ``offboard_min_rate_hz`` for at least ``offboard_min_stream_s``;
-setpoints move nothing while disarmed; in OFFBOARD, no setpoint for
-``offboard_loss_timeout_s`` is a failsafe: AUTO_LAND (level, descend at
-``land_speed_m_s``), disarmed on touchdown. ArduCopter's GUIDED_NOGPS rules
+Offboard rules (PX4's, as real PX4 SITL of upstream main, post-v1.18, showed them): OFFBOARD is
+not entered unless setpoints have streamed at more than ``offboard_min_rate_hz`` for at least
+``offboard_min_stream_s``, yet the request is answered ACCEPTED all the same (PX4 does; only the
+heartbeat tells whether the mode changed) with a STATUSTEXT saying why; setpoints move nothing
+while disarmed; in OFFBOARD, no setpoint for ``offboard_loss_timeout_s`` is a failsafe: AUTO_RTL
+(PX4's action with no RC; real PX4 switched ~1.8 s after the last setpoint, with COM_OF_LOSS_T
+1 s), ``offboard_loss_action = "land"``: AUTO_LAND. The emulation has no position control, so RTL
+is flown as the landing is: level, descending at ``land_speed_m_s``, disarmed on touchdown; the
+heartbeat shows PX4's AUTO.RTL. ArduCopter's GUIDED_NOGPS rules
 (``offboard_needs_stream = False``, ``offboard_loss_action = "level"``): the
 mode is granted with no stream, and after ``offboard_loss_timeout_s``
 (GUID_TIMEOUT, 3 s) without a target the vehicle holds level at zero climb
@@ -51,6 +55,7 @@ __all__ = [
     "CommandResult",
     "FlightController",
     "PX4_MAIN_MODE",
+    "DESCENDING_MODES",
 ]
 
 
@@ -58,9 +63,13 @@ class Mode(Enum):
     STABILIZED = "STABILIZED"
     OFFBOARD = "OFFBOARD"
     AUTO_LAND = "AUTO_LAND"
+    AUTO_RTL = "AUTO_RTL"
 
 
-PX4_MAIN_MODE = {Mode.STABILIZED: (7, 0), Mode.OFFBOARD: (6, 0), Mode.AUTO_LAND: (4, 6)}
+DESCENDING_MODES = (Mode.AUTO_LAND, Mode.AUTO_RTL)
+"""The modes the emulation flies as a level descent at ``land_speed_m_s``."""
+
+PX4_MAIN_MODE = {Mode.STABILIZED: (7, 0), Mode.OFFBOARD: (6, 0), Mode.AUTO_LAND: (4, 6), Mode.AUTO_RTL: (4, 5)}
 """PX4 custom mode (main, sub) of each mode; custom_mode = main << 16 | sub << 24."""
 
 
@@ -79,7 +88,7 @@ class FcParams:
     offboard_min_rate_hz: float = 2.0
     offboard_min_stream_s: float = 1.0
     offboard_needs_stream: bool = True
-    offboard_loss_action: str = "land"
+    offboard_loss_action: str = "rtl"
     mass_kg: float = 0.9
     gravity_m_s2: float = 9.81
 
@@ -167,7 +176,9 @@ class FlightController:
     def request_mode(self, mode: Mode, now_s: float, quat: np.ndarray) -> CommandResult:
         if mode == Mode.OFFBOARD and self.params.offboard_needs_stream and not self.stream_ok(now_s):
             p = self.params
-            return self._deny(f"offboard refused: no setpoint stream (need >{p.offboard_min_rate_hz:g} Hz for >={p.offboard_min_stream_s:g} s)")
+            reason = f"offboard refused: no setpoint stream (need >{p.offboard_min_rate_hz:g} Hz for >={p.offboard_min_stream_s:g} s)"
+            self.events.append(reason)
+            return CommandResult(ACCEPTED, reason)  # as PX4: acknowledged, the mode unchanged
         self._set_mode(mode, quat)
         return CommandResult(ACCEPTED)
 
@@ -175,7 +186,7 @@ class FlightController:
         if arm == self.armed:
             return CommandResult(ACCEPTED)
         if arm:
-            if self.mode == Mode.AUTO_LAND and not landed:
+            if self.mode in DESCENDING_MODES and not landed:
                 return self._deny("arming refused: landing in progress")
             self.armed = True
             self._vz_integral = 0.0
@@ -204,10 +215,12 @@ class FlightController:
             return 0.0, np.zeros(3)
         p = self.params
         lost = self.mode == Mode.OFFBOARD and now_s - self.last_setpoint_s > p.offboard_loss_timeout_s
-        if lost and p.offboard_loss_action == "land":
+        if lost and p.offboard_loss_action in ("rtl", "land"):
             self.failsafe_count += 1
-            self.events.append(f"failsafe: offboard setpoints lost for {p.offboard_loss_timeout_s:g} s, landing")
-            self._set_mode(Mode.AUTO_LAND, quat)
+            rtl = p.offboard_loss_action == "rtl"
+            self.events.append(f"failsafe: offboard setpoints lost for {p.offboard_loss_timeout_s:g} s, "
+                               + ("returning (RTL, flown as a level descent)" if rtl else "landing"))
+            self._set_mode(Mode.AUTO_RTL if rtl else Mode.AUTO_LAND, quat)
         elif lost and not self._holding_level:
             self.failsafe_count += 1
             self._holding_level, self._hold_yaw = True, yaw_of(quat)
@@ -217,7 +230,7 @@ class FlightController:
             self.events.append("targets resumed")
         if self.mode == Mode.OFFBOARD and self.setpoint is not None and not self._holding_level:
             return self._offboard(quat, gyro_flu)
-        target_vz = -p.land_speed_m_s if self.mode == Mode.AUTO_LAND else 0.0
+        target_vz = -p.land_speed_m_s if self.mode in DESCENDING_MODES else 0.0
         return self._level_with_vertical_speed(quat, gyro_flu, velocity_enu, target_vz, dt_s)
 
     # ---- inner loops -------------------------------------------------------------

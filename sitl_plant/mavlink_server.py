@@ -62,7 +62,7 @@ from companion.logs import OnceLog, log_event, reason_key
 from companion.mavlink_io import bad_data_reason, mavutil, open_link, px4_custom_mode
 from companion.signing import Signing
 from sitl_plant.config import Telemetry
-from sitl_plant.flight_controller import PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
+from sitl_plant.flight_controller import DESCENDING_MODES, PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.gps import enu_to_geodetic
 from sitl_plant.plant import Plant
 
@@ -236,7 +236,7 @@ class MavlinkServer:
     def armable(self) -> bool:
         """What the pre-arm bit says: an ARM command now would be accepted."""
         fc = self.plant.fc
-        return fc.armed or not (fc.mode == Mode.AUTO_LAND and not self.plant.landed())
+        return fc.armed or not (fc.mode in DESCENDING_MODES and not self.plant.landed())
 
     def _geodetic(self) -> tuple[int, int, int]:
         g, pos = self.plant.config.gps, self.plant.state.position_m
@@ -249,7 +249,7 @@ class MavlinkServer:
         fc = p.fc
         if name == "HEARTBEAT":
             base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if fc.armed else 0)
-            state = (mav.MAV_STATE_CRITICAL if fc.mode == Mode.AUTO_LAND and fc.failsafe_count
+            state = (mav.MAV_STATE_CRITICAL if fc.mode in DESCENDING_MODES and fc.failsafe_count
                      else mav.MAV_STATE_ACTIVE if fc.armed else mav.MAV_STATE_STANDBY)
             if self.ardupilot:
                 return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, ARDUCOPTER_MODE[fc.mode], state)
@@ -264,7 +264,7 @@ class MavlinkServer:
             errors = min(self.rejected.total(), 65535)
             return "sys_status_send", (present, present, health, 0, 16800, -1, -1, 0, errors, 0, 0, 0, 0)
         if name == "EXTENDED_SYS_STATE":
-            landed = (mav.MAV_LANDED_STATE_ON_GROUND if p.on_ground else mav.MAV_LANDED_STATE_LANDING if fc.mode == Mode.AUTO_LAND
+            landed = (mav.MAV_LANDED_STATE_ON_GROUND if p.on_ground else mav.MAV_LANDED_STATE_LANDING if fc.mode in DESCENDING_MODES
                       else mav.MAV_LANDED_STATE_IN_AIR)
             return "extended_sys_state_send", (mav.MAV_VTOL_STATE_UNDEFINED, landed)
         if name in ("ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU"):
@@ -413,6 +413,13 @@ class MavlinkServer:
         thrust = float(msg.thrust)
         rates_frd = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
         if mask & 128:
+            if mask & 0b11 and not self.ardupilot:
+                # PX4's mavlink_receiver takes body rates only with both the roll- and the pitch-rate
+                # ignore bits clear; with the attitude ignored too, nothing is a setpoint
+                self._reject("SET_ATTITUDE_TARGET ignores the attitude and a roll or pitch rate: no setpoint (PX4's rule)")
+                return
+            if mask & 0b100:
+                rates_frd[2] = 0.0  # the yaw rate ignored: none asked
             sp = RateSetpoint(frd_to_flu(rates_frd), thrust)
         else:
             q = np.array(msg.q, dtype=float)

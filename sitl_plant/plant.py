@@ -19,7 +19,7 @@ from companion.image_wire import Frame
 from companion.frames import gravity_direction
 from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.config import PlantConfig
-from sitl_plant.flight_controller import FlightController, Mode
+from sitl_plant.flight_controller import DESCENDING_MODES, FlightController, Mode
 from sitl_plant.ground import ground_contact
 from sitl_plant.imu import Imu
 from sitl_plant.mixer import Mixer, RotorLimits
@@ -175,7 +175,7 @@ class Plant:
         self.attitude_error.advance()
         if self.on_ground:
             self._ground_since_s = self.time_s if self._ground_since_s is None else self._ground_since_s
-            if self.fc.armed and self.fc.mode == Mode.AUTO_LAND and self.time_s - self._ground_since_s >= _LAND_DETECT_S:
+            if self.fc.armed and self.fc.mode in DESCENDING_MODES and self.time_s - self._ground_since_s >= _LAND_DETECT_S:
                 self.fc.disarm("landed, disarmed")
         else:
             self._ground_since_s = None

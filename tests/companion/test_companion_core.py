@@ -35,7 +35,23 @@ def test_start_up_sequence_waits_streams_then_asks_offboard_and_arm():
     sup.on_fcu_heartbeat(1.72, offboard=True)
     assert sup.tick(1.72, 0.0, False).requests == ("arm",)
     sup.on_ack("arm", True, 1.73)
-    assert sup.state == State.ACTIVE
+    assert sup.state == State.ARM_PENDING  # nor is an armed ACK the armed state
+    assert sup.tick(1.74, 0.0, False).requests == ("heartbeat",)
+    sup.on_fcu_heartbeat(1.75, offboard=True, armed=True)
+    assert sup.state == State.ACTIVE and sup.tick(1.76, 0.0, False).requests == ()
+
+
+def test_an_acknowledged_arming_the_heartbeat_does_not_show_is_asked_again():
+    sup = _supervisor()
+    sup.on_fcu_heartbeat(0.0)
+    sup.tick(0.0, 0.0, False)
+    sup.tick(1.1, 0.0, False)
+    sup.on_ack("offboard", True, 1.1)
+    sup.on_fcu_heartbeat(1.2, offboard=True, armed=False)
+    assert sup.tick(1.2, 0.0, False).requests == ("arm",)
+    sup.on_ack("arm", True, 1.25)
+    sup.on_fcu_heartbeat(1.3, offboard=True, armed=False)  # acknowledged, yet still disarmed
+    assert sup.state == State.ARM_PENDING and sup.tick(1.8, 0.0, False).requests == ("arm",)
 
 
 def test_an_acknowledged_mode_the_heartbeat_does_not_show_is_asked_again():

@@ -123,6 +123,7 @@ def test_a_clock_jump_back_restarts_the_start_up(config, goal_points):
     step.supervisor.on_ack("offboard", True, 1.5)
     step.supervisor.on_fcu_heartbeat(1.5, offboard=True)
     step.supervisor.on_ack("arm", True, 1.5)
+    step.supervisor.on_fcu_heartbeat(1.5, offboard=True, armed=True)
     assert step.supervisor.state.value == "ACTIVE"
     step.step(_imu(0), LEVEL, None, False, 999)  # the FC rebooted: its clock starts again
     assert step.supervisor.state.value == "WAIT_FEATURES"

@@ -19,6 +19,7 @@ def _fly(sup: Supervisor) -> None:
     sup.on_ack("offboard", True, 1.1)
     sup.on_fcu_heartbeat(1.2, offboard=True, armed=False)
     sup.on_ack("arm", True, 1.2)
+    sup.on_fcu_heartbeat(1.3, offboard=True, armed=True)
     assert sup.state == State.ACTIVE
 
 
@@ -47,7 +48,7 @@ def test_a_disarm_reported_by_the_heartbeat_ends_the_flight():
 def test_the_fcu_back_after_a_silence_in_flight_is_not_taken_back_unless_it_restarted():
     sup = _supervisor()
     _fly(sup)
-    sup.check_fcu(1.2 + 3.1)
+    sup.check_fcu(1.3 + 3.1)
     assert sup.state == State.WAIT_FCU
     sup.on_fcu_heartbeat(5.0, offboard=False, armed=True)  # back, landing on its failsafe
     assert sup.state == State.DONE and sup.tick(5.0, 0.0, False).requests == ()

@@ -135,7 +135,8 @@ def test_companion_cut_off_for_2_s_makes_the_plant_land_on_its_offboard_failsafe
     # outlasted its 3 s FCU heartbeat timeout (heartbeats come at 1 Hz, so a 2 s cut is a 2-4 s
     # gap) or not, it sees the FCU out of OFFBOARD (or back after a flight) and sends nothing more
     assert touchdowns and max(touchdowns) <= 1.0 and any("landed, disarmed" in e for e in events), events
-    assert "mode AUTO_LAND -> OFFBOARD" not in (p.folder / "plant.log").read_text()
+    plant_log = (p.folder / "plant.log").read_text()
+    assert "mode AUTO_LAND -> OFFBOARD" not in plant_log and "mode AUTO_RTL -> OFFBOARD" not in plant_log
     companion_log = (p.folder / "companion.log").read_text()
     assert "to=DONE" in companion_log or "to=LANDING" in companion_log, companion_log[-3000:]  # LANDING: its frames went stale
 

@@ -22,18 +22,22 @@ def _stream(fc, t0, t1, rate_hz=50.0):
     return t
 
 
-def test_offboard_needs_a_stream_faster_than_2hz_for_a_second():
+def test_offboard_needs_a_stream_faster_than_2hz_for_a_second_yet_px4_acks_it_accepted():
+    """Real PX4 SITL (upstream main, post-v1.18) answered DO_SET_MODE OFFBOARD with no setpoint
+    stream ACCEPTED and stayed in its mode: only the heartbeat tells."""
     fc = FlightController()
-    assert not fc.request_mode(Mode.OFFBOARD, 0.0, LEVEL).accepted
-    assert "offboard refused" in fc.events[-1]
+    result = fc.request_mode(Mode.OFFBOARD, 0.0, LEVEL)
+    assert result.accepted and fc.mode == Mode.STABILIZED
+    assert "offboard refused" in fc.events[-1] and "offboard refused" in result.reason
     t = _stream(fc, 0.0, 0.5)
-    assert not fc.request_mode(Mode.OFFBOARD, t, LEVEL).accepted
+    assert fc.request_mode(Mode.OFFBOARD, t, LEVEL).accepted and fc.mode == Mode.STABILIZED
     t = _stream(fc, t, 1.2)
     assert fc.request_mode(Mode.OFFBOARD, t, LEVEL).accepted and fc.mode == Mode.OFFBOARD
     # a 1 Hz stream is not a stream
     slow = FlightController()
     t = _stream(slow, 0.0, 3.0, rate_hz=1.0)
-    assert not slow.request_mode(Mode.OFFBOARD, t - 1.0, LEVEL).accepted
+    slow.request_mode(Mode.OFFBOARD, t - 1.0, LEVEL)
+    assert slow.mode == Mode.STABILIZED
 
 
 def test_disarmed_outputs_nothing_and_counts_ignored_setpoints():
@@ -43,7 +47,9 @@ def test_disarmed_outputs_nothing_and_counts_ignored_setpoints():
     assert fc.setpoints_ignored_disarmed == fc.setpoints_received > 0
 
 
-def test_offboard_loss_after_timeout_is_a_failsafe_to_land():
+def test_offboard_loss_after_timeout_is_a_failsafe_to_rtl_as_px4_does():
+    """Real PX4 SITL with no RC went to AUTO.RTL when the stream stopped (~1.8 s after the last
+    setpoint, COM_OF_LOSS_T 1 s); a 0.5 s gap kept OFFBOARD."""
     fc = FlightController()
     t = _stream(fc, 0.0, 1.2)
     fc.request_mode(Mode.OFFBOARD, t, LEVEL)
@@ -51,8 +57,10 @@ def test_offboard_loss_after_timeout_is_a_failsafe_to_land():
     fc.update(t + 0.9, LEVEL, np.zeros(3), np.zeros(3), 0.001)
     assert fc.mode == Mode.OFFBOARD
     fc.update(t + 1.05, LEVEL, np.zeros(3), np.zeros(3), 0.001)
-    assert fc.mode == Mode.AUTO_LAND and fc.failsafe_count == 1
+    assert fc.mode == Mode.AUTO_RTL and fc.failsafe_count == 1
     assert any(e.startswith("failsafe") for e in fc.events)
+    thrust, _ = fc.update(t + 1.1, LEVEL, np.zeros(3), np.zeros(3), 0.001)
+    assert thrust < fc.params.mass_kg * fc.params.gravity_m_s2  # flown as a level descent
 
 
 def test_rate_loop_is_exactly_invertible():

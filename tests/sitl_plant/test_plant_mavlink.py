@@ -15,6 +15,7 @@ mav = mavutil.mavlink
 HOVER_CASE = str(Path(__file__).parents[1] / "cases" / "hover1m.toml")
 OFFBOARD = (6 << 16)
 AUTO_LAND = (4 << 16) | (6 << 24)
+AUTO_RTL = (4 << 16) | (5 << 24)
 STABILIZED = (7 << 16)
 HOVER_THRUST = 0.9 * 9.81 / 24.0  # normalized by FC_THR_MAX_N
 
@@ -85,23 +86,51 @@ def test_stream_rates_in_realtime_match_the_configuration(plant):
     assert {"HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "TIMESYNC"} <= set(counts)
 
 
-def test_commands_are_acked_and_offboard_needs_a_stream(plant):
+def _mode_after(link, seconds=0.6):
+    """The custom mode of the newest heartbeat after ``seconds`` (REQUEST_MESSAGE asks for one)."""
+    time.sleep(seconds)
+    link.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
+    return wait_for(link, "HEARTBEAT", 2.0).custom_mode
+
+
+def test_offboard_needs_a_stream_and_is_acked_accepted_without_one_as_px4_does(plant):
+    """Real PX4 SITL (upstream main, post-v1.18) answered DO_SET_MODE OFFBOARD with no setpoint
+    stream ACCEPTED and stayed in its mode: a companion must read the mode from the heartbeat."""
     link, _ = plant
     ack = _command(link, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
-    assert ack.result == mav.MAV_RESULT_DENIED
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
     text = wait_for(link, "STATUSTEXT", 2.0, lambda m: "offboard refused" in m.text)
     assert text.severity == mav.MAV_SEVERITY_WARNING
+    assert _mode_after(link) == STABILIZED
     assert _command(link, 31000).result == mav.MAV_RESULT_UNSUPPORTED
     # half a second of stream is not enough ...
     _stream_rates(link, 0.5)
-    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_DENIED
-    # ... more than a second at 50 Hz is
-    _stream_rates(link, 1.2)
     assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
-    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
+    assert _mode_after(link, 0.0) == STABILIZED
+    # ... more than a second at 50 Hz is (at zero thrust: it stays on the ground once armed)
+    _stream_rates(link, 1.2, thrust=0.0)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    assert _mode_after(link, 0.0) == OFFBOARD
     assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
+    link.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
     wait_for(link, "HEARTBEAT", 2.0, lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
     assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_ACCEPTED  # on the ground
+
+
+def test_body_rates_count_only_with_both_roll_and_pitch_rate_bits_clear_as_px4_reads_them(plant):
+    """PX4's mavlink_receiver: body_rates = !(mask & ROLL_RATE_IGNORE) && !(mask & PITCH_RATE_IGNORE);
+    with the attitude ignored too the message is no setpoint, and its stream no stream."""
+    link, proc = plant
+    end = time.monotonic() + 1.3
+    while time.monotonic() < end:
+        link.mav.set_attitude_target_send(0, 1, 1, 128 | 2, [1, 0, 0, 0], 0.0, 0.0, 0.0, HOVER_THRUST)
+        link.recv_match(blocking=True, timeout=0.02)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    assert _mode_after(link, 0.0) == STABILIZED  # no stream: it never was one
+    _stream_rates(link, 1.2)  # mask 128: rates, as the companion sends them
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
+    assert "no setpoint (PX4's rule)" in proc.output()
 
 
 def test_nan_in_unused_command_parameters_is_read_as_zero_as_px4_does(plant):
@@ -112,6 +141,7 @@ def test_nan_in_unused_command_parameters_is_read_as_zero_as_px4_does(plant):
     assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6, nan, nan, nan, nan, nan).result == mav.MAV_RESULT_ACCEPTED
     assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan, nan, nan, nan, nan, nan).result == mav.MAV_RESULT_ACCEPTED
     assert _command(link, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, nan, nan, nan, nan, nan, nan).result == 0
+    assert _command(link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_HIGHRES_IMU, 4000, nan, nan, nan, nan, nan).result == 0
     assert "not handled" not in proc.output()
 
 
@@ -137,10 +167,11 @@ def test_hover_holds_altitude_then_offboard_loss_lands_and_disarms(plant):
             heights.append(-msg.z)
     assert len(heights) > 300
     assert max(abs(h - 1.0) for h in heights) <= 0.05
-    # stop streaming: failsafe after COM_OF_LOSS_T = 1 s, land, disarm on touchdown
+    # stop streaming: failsafe after COM_OF_LOSS_T = 1 s, RTL as PX4 without RC (flown as a
+    # level descent), disarm on touchdown
     failsafe = wait_for(link, "STATUSTEXT", 3.0, lambda m: "failsafe" in m.text)
     assert failsafe.severity == mav.MAV_SEVERITY_CRITICAL
-    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == AUTO_LAND)
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == AUTO_RTL)
     touchdown = wait_for(link, "STATUSTEXT", 10.0, lambda m: m.text.startswith("touchdown"))
     speed = float(touchdown.text.split()[2])
     assert 0.0 < speed <= 1.0
