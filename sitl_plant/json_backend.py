@@ -25,8 +25,8 @@ from companion.logs import OnceLog, reason_key
 from companion.zenoh_session import open_session
 from sitl_plant.ardupilot_json import FRAMES, decode_servo_packet, rotor_thrusts, sensor_line, wrench
 from sitl_plant.config import PlantConfig
+from sitl_plant.external_step import step_under
 from sitl_plant.plant import Plant
-from sitl_plant.step_record import step_row
 
 __all__ = ["serve_ardupilot_json", "DEFAULT_ROTOR_MAX_N"]
 
@@ -79,18 +79,8 @@ def serve_ardupilot_json(config: PlantConfig, stop, camera_factory, address: str
             if last_count is not None and packet.frame_count < last_count:
                 log.warning("ArduPilot's frame count went back (%d -> %d): it restarted", last_count, packet.frame_count)
             last_count = packet.frame_count
-            if plant.frame_due():
-                camera.publish_frame(plant.render())
             thrust, torque = wrench(geometry, rotor_thrusts(packet.pwm_us, max_thrust), rotors.arm_m, rotors.torque_ratio_m)
-            began_s, state = plant.time_s, plant.state
-            plant.advance_external(thrust, torque)
-            camera.record_step(step_row(began_s, state, plant), truth_every)
-            if plant.k % truth_every == 0:
-                camera.publish_truth(plant)
-            for text in plant.fc.events:
-                log.info("event: %s", text)
-                camera.publish_event(plant.time_us, text)
-            plant.fc.events.clear()
+            step_under(plant, camera, thrust, torque, truth_every, log)
             reply = sensor_line(plant.time_s, plant.state, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
             sock.sendto(reply, sender)
         camera.flush_steps()

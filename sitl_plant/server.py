@@ -293,12 +293,17 @@ def _parser() -> argparse.ArgumentParser:
                      help="ground-station link at ground-station rates, repeatable; default udpout:127.0.0.1:14550 (QGroundControl)")
     gcs.add_argument("--no-gcs", action="store_true", help="no ground-station link")
     parser.add_argument("--autopilot", choices=["px4", "ardupilot"], help="the flight stack to play (default px4)")
-    parser.add_argument("--physics-backend", choices=["mavlink", "ardupilot-json"], default="mavlink",
+    parser.add_argument("--physics-backend", choices=["mavlink", "ardupilot-json", "px4-hil"], default="mavlink",
                         help="mavlink: the plant is the flight controller (default); ardupilot-json: physics and camera "
-                             "behind a real ArduPilot SITL (arducopter --model JSON), which is the flight controller")
+                             "behind a real ArduPilot SITL (arducopter --model JSON), which is the flight controller; "
+                             "px4-hil: physics, sensors and camera as a real PX4 SITL's external simulator (PX4 connects "
+                             "to --hil-port), PX4 the flight controller")
     parser.add_argument("--json-address", default="127.0.0.1", help="ardupilot-json: address to listen on (default 127.0.0.1)")
     parser.add_argument("--json-port", type=int, default=9002, help="ardupilot-json: UDP port ArduPilot sends to (default 9002)")
-    parser.add_argument("--frame", choices=["+", "x"], default="+", help="ardupilot-json: ArduCopter quad frame type")
+    parser.add_argument("--hil-address", default="127.0.0.1", help="px4-hil: address to listen on (default 127.0.0.1)")
+    parser.add_argument("--hil-port", type=int, default=4560, help="px4-hil: TCP port PX4 connects to (default 4560)")
+    parser.add_argument("--frame", choices=["+", "x"], default="+",
+                        help="ardupilot-json, px4-hil: the quad frame (ArduCopter's and PX4's motor numbering)")
     parser.add_argument("--clock", choices=["lockstep", "realtime"])
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
@@ -365,6 +370,11 @@ def main(argv: list[str] | None = None) -> int:
 
         return serve_ardupilot_json(config, stop, CameraPublisher, args.json_address, args.json_port, args.frame,
                                     args.duration, args.status_file)
+    if args.physics_backend == "px4-hil":
+        from sitl_plant.px4_hil_backend import serve_px4_hil
+
+        return serve_px4_hil(config, stop, CameraPublisher, args.hil_address, args.hil_port, args.frame, args.duration,
+                             args.status_file)
     return serve(config, stop, args.duration, args.status_file)
 
 

@@ -171,3 +171,20 @@ class DelayProxy:
                         self.client_side.sendto(data, self._client)
                 except OSError:
                     pass
+
+
+@contextmanager
+def plant_truth_and_frames(zenoh_port: int, namespace: str = "ibvs"):
+    """A Zenoh session on a plant's ``zenoh_port``: yields (truth poses as dicts, frame sizes in
+    bytes), the lists filling as they arrive."""
+    import json
+
+    from companion import topics
+    from companion.zenoh_session import open_session
+
+    truth, frames = [], []
+    with open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
+        session.declare_subscriber(topics.truth_pose(namespace), lambda s: truth.append(json.loads(s.payload.to_bytes())))
+        session.declare_subscriber(topics.camera_image(namespace), lambda s: frames.append(len(s.payload.to_bytes())))
+        time.sleep(0.5)
+        yield truth, frames

@@ -54,6 +54,7 @@ def test_wheel_and_sdist_carry_the_configs_and_the_license(installed):
     names = zipfile.ZipFile(installed["wheel"]).namelist()
     assert "ibvs_sitl/configs/cases/case1.toml" in names and "ibvs_sitl/configs/sitl/plant.toml" in names
     assert "ibvs_sitl/configs/systemd/ibvs-companion.service" in names
+    assert "ibvs_sitl/configs/px4/22100_ibvs_plus" in names  # the PX4 airframe of docs/px4.md
     assert any(n.endswith("licenses/LICENSE") for n in names)
     members = tarfile.open(installed["sdist"]).getnames()
     assert any(m.endswith("configs/cases/case6.toml") for m in members) and any(m.endswith("/LICENSE") for m in members)

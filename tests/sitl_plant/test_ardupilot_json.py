@@ -13,14 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion import topics
 from companion.frames import quat_enu_flu_to_ned_frd
-from companion.zenoh_session import open_session
 from ibvs_sitl.case import load_case
 from sitl_plant.ardupilot_json import PLUS, X, decode_servo_packet, rotor_thrusts, sensor_line, wrench
 from sitl_plant.mixer import Mixer
 from sitl_plant.rigid_body import RigidBodyState
-from tests.processes import free_port, free_tcp_port, running
+from tests.processes import free_port, free_tcp_port, plant_truth_and_frames, running
 
 PEER = Path(__file__).parents[1] / "peers" / "ardupilot_json_peer.py"
 HOVER_CASE = str(Path(__file__).parents[1] / "cases" / "hover1m.toml")
@@ -73,13 +71,9 @@ def test_the_plant_serves_a_scripted_ardupilot_in_lockstep_with_truth_and_frames
     hover_pwm = round(1000 + 1000 * math.sqrt(0.9 * 9.81 / 4 / 6.0))  # f = 6 N t^2 carries m g / 4
     plant = [sys.executable, "-m", "sitl_plant.server", "--physics-backend", "ardupilot-json", "--json-port", str(port),
              "--case", HOVER_CASE, "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}"]
-    truth, frames = [], []
     with running(plant) as proc:
         time.sleep(1.5)
-        with open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
-            session.declare_subscriber(topics.truth_pose("ibvs"), lambda s: truth.append(json.loads(s.payload.to_bytes())))
-            session.declare_subscriber(topics.camera_image("ibvs"), lambda s: frames.append(len(s.payload.to_bytes())))
-            time.sleep(0.5)
+        with plant_truth_and_frames(zenoh_port) as (truth, frames):
             peer = subprocess.run([sys.executable, str(PEER), str(port), "3000", str(hover_pwm)],
                                   capture_output=True, text=True, timeout=120)
             time.sleep(0.3)

@@ -1,0 +1,28 @@
+"""One physics step under an external flight controller's rotors (ArduPilot's JSON backend, PX4's
+HIL backend), with what the step publishes on Zenoh: the frame due, the step record, the truth
+pose at its rate, and the plant's events."""
+
+from __future__ import annotations
+
+import logging
+
+from sitl_plant.plant import Plant
+from sitl_plant.step_record import step_row
+
+__all__ = ["step_under"]
+
+
+def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: int, log: logging.Logger) -> None:
+    """Advance ``plant`` one step under ``thrust_n`` (N, +z body) and ``torque_nm`` (N m, FLU);
+    ``camera`` is the process's :class:`sitl_plant.server.CameraPublisher`."""
+    if plant.frame_due():
+        camera.publish_frame(plant.render())
+    began_s, state = plant.time_s, plant.state
+    plant.advance_external(thrust_n, torque_nm)
+    camera.record_step(step_row(began_s, state, plant), truth_every)
+    if plant.k % truth_every == 0:
+        camera.publish_truth(plant)
+    for text in plant.fc.events:
+        log.info("event: %s", text)
+        camera.publish_event(plant.time_us, text)
+    plant.fc.events.clear()

@@ -1,0 +1,194 @@
+"""``sitl-plant --physics-backend px4-hil``: the plant's physics, sensors and camera behind a real
+PX4 SITL, as its external simulator, in lockstep.
+
+PX4 is the flight controller: it speaks MAVLink with the companion and the ground stations; the
+plant speaks only PX4's simulator protocol (:mod:`sitl_plant.px4_hil`) on TCP ``address:port``
+(4560), where PX4's ``simulator_mavlink`` connects. One exchange every ``hil_period_s`` (4 ms,
+PX4's multicopter rate) of sim time:
+
+1. advance ``hil_period_s / step_s`` physics steps under the rotor thrusts of PX4's last
+   HIL_ACTUATOR_CONTROLS (zero before the first), publishing frames, truth and steps on Zenoh as
+   the other backends do, stamped in the same clock;
+2. send HIL_SENSOR of the new time (its ``time_usec`` is PX4's clock: PX4 cannot run ahead), HIL_GPS
+   every ``GPS_PERIOD_S`` (at multiples of it), and HIL_STATE_QUATERNION at the interval PX4 asked for;
+3. wait for PX4's HIL_ACTUATOR_CONTROLS. PX4 sends its first only once its output modules have
+   run, which takes it a few steps of its clock: until then the plant steps on at the wall clock
+   (one exchange per ``hil_period_s``), as PX4's Gazebo plugin does before its first actuator
+   message; after it, strictly in lockstep. A COMMAND_LONG is acknowledged (SET_MESSAGE_INTERVAL
+   of HIL_STATE_QUATERNION is obeyed); everything else from PX4 is ignored. A message that
+   cannot be read is counted and logged once. PX4 silent for ``_RESEND_S`` (wall) in lockstep:
+   the sensors are sent again, logged once.
+
+With ``[clock] mode = "realtime"`` (``--clock realtime``) the exchanges are also paced at the
+wall clock, for a companion that is not in PX4's lockstep (it never is: PX4 runs it over UDP);
+in ``lockstep`` mode PX4 and the plant run as fast as they can.
+
+A vehicle held at a case's start pose is released once PX4's rotors carry a tenth of its weight
+(armed and spun up), as with ArduPilot's JSON backend.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from contextlib import ExitStack
+
+import numpy as np
+
+from companion.health import StatusFile
+from companion.logs import OnceLog, reason_key
+from companion.mavlink_io import bad_data_reason, mavutil, open_link
+from companion.zenoh_session import open_session
+from sitl_plant.ardupilot_json import FRAMES, wrench
+from sitl_plant.config import PlantConfig
+from sitl_plant.external_step import step_under
+from sitl_plant.json_backend import DEFAULT_ROTOR_MAX_N
+from sitl_plant.plant import Plant
+from sitl_plant.px4_hil import hil_gps, hil_sensor, hil_state_quaternion, motor_thrusts
+
+__all__ = ["serve_px4_hil", "HIL_PERIOD_S"]
+
+log = logging.getLogger("sitl_plant.px4_hil")
+mav = mavutil.mavlink
+HIL_PERIOD_S = 0.004
+GPS_PERIOD_S = 0.1
+_RESEND_S = 1.0
+_SIMULATOR = (1, 51)
+"""The simulator's MAVLink ids on PX4's simulator link (PX4 reads any)."""
+
+
+class _Px4Link:
+    """PX4's simulator link: the TCP server PX4 connects to, and what PX4 asked of it."""
+
+    def __init__(self, address: str, port: int, rejected: OnceLog):
+        self.conn = open_link(f"tcpin:{address}:{port}", *_SIMULATOR)
+        self.rejected = rejected
+        self.state_interval_us = 0
+        self.connected = False
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def wait_controls(self, timeout_s: float):
+        """PX4's next HIL_ACTUATOR_CONTROLS, or None after ``timeout_s`` (wall)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            msg = self._next()
+            if msg is not None:
+                if msg.get_type() == "HIL_ACTUATOR_CONTROLS":
+                    return msg
+                self._handle(msg)
+                continue
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            select.select([self.conn.fd], [], [], min(remaining, 0.05))
+
+    def _next(self):
+        try:
+            return self.conn.recv_msg()
+        except (OSError, ValueError) as exc:
+            self.rejected(reason_key(str(exc)), f"simulator link error: {exc}", "rejected_input")
+            return None
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            reason = bad_data_reason(str(getattr(msg, "reason", "")))
+            self.rejected(reason_key(reason), reason, "rejected_input")
+        elif kind == "HEARTBEAT" and not self.connected:
+            self.connected = True
+            log.info("PX4 connected: autopilot %d, system %d", msg.autopilot, msg.get_srcSystem())
+        elif kind == "COMMAND_LONG":
+            result = mav.MAV_RESULT_UNSUPPORTED
+            if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and int(msg.param1) == mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                interval = msg.param2
+                self.state_interval_us = int(interval) if math.isfinite(interval) and interval > 0 else 0
+                result = mav.MAV_RESULT_ACCEPTED
+            self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+
+def serve_px4_hil(config: PlantConfig, stop, camera_factory, address: str = "127.0.0.1", port: int = 4560,
+                  frame: str = "+", duration_s: float | None = None, status_file: str | None = None,
+                  hil_period_s: float = HIL_PERIOD_S) -> int:
+    """Serve PX4's simulator link on TCP ``address:port`` until ``stop.requested`` or ``duration_s``
+    of sim time; ``camera_factory(session, config)`` makes the Zenoh publisher."""
+    plant = Plant(config)
+    geometry = FRAMES[frame]
+    rotors = config.rotors
+    max_thrust = rotors.max_thrust_n if math.isfinite(rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
+    steps = max(1, round(hil_period_s / plant.step_s))
+    gps_steps = max(steps, round(GPS_PERIOD_S / plant.step_s))
+    g = config.gps
+    origin = (g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
+    status = StatusFile(status_file, "sitl-plant")
+    rejected = OnceLog(log)
+    rng = np.random.default_rng((config.seed, 4560))  # the sensor noise PX4's validators need
+    truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
+    with ExitStack() as stack:
+        try:
+            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
+            px4 = _Px4Link(address, port, rejected)
+        except Exception as exc:  # zenoh and sockets raise many types for a busy port
+            log.error("cannot open endpoints: %s", exc)
+            return 3
+        stack.callback(px4.close)
+        camera = camera_factory(session, config)
+        log.info("sitl-plant up: physics backend px4-hil on tcp %s:%d, frame %s, rotor max %.2f N (f = f_max u), "
+                 "exchange every %d steps of %.4f s, zenoh=%s", address, port, geometry.name, max_thrust, steps,
+                 plant.step_s, config.zenoh.namespace)
+        thrust, torque = 0.0, (0.0, 0.0, 0.0)
+        exchanges, next_state_us, next_gps_k = 0, 0, 0
+        lockstep = False
+
+        def advance() -> None:
+            for _ in range(steps):
+                step_under(plant, camera, thrust, torque, truth_every, log)
+
+        advance()  # the first exchange is one period in, as PX4's Gazebo plugin starts
+        paced = config.clock.mode == "realtime"
+        anchor = None  # (wall s, sim s) of the first lockstep exchange: real-time pacing from there
+        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
+            status.update(sim_time_s=round(plant.time_s, 3), released=not plant.held)
+            if paced and anchor is not None:
+                ahead = (plant.time_s - anchor[1]) - (time.perf_counter() - anchor[0])
+                if ahead > 0:
+                    time.sleep(ahead)
+            send_gps = plant.k >= next_gps_k
+            _send_sensors(px4, plant, origin, send_gps, rng)
+            if px4.state_interval_us and plant.time_us >= next_state_us:
+                px4.conn.mav.hil_state_quaternion_send(*hil_state_quaternion(plant.time_us, plant.state, plant.imu_sample.accel_m_s2, origin))
+                next_state_us = plant.time_us + px4.state_interval_us
+            if lockstep:
+                controls = px4.wait_controls(_RESEND_S)
+                if controls is None:
+                    rejected("px4_silent", f"PX4 silent for {_RESEND_S:g} s at t={plant.time_s:.3f} s: sensors sent again", "waiting")
+                    continue
+            else:  # before PX4's first answer: at the wall clock
+                heard = px4.connected
+                controls = px4.wait_controls(hil_period_s if heard else _RESEND_S)
+                if controls is None and not heard:
+                    continue  # nobody there yet (or it just came: these sensors again): time does not move
+                if controls is not None:
+                    lockstep, anchor = True, (time.perf_counter(), plant.time_s)
+                    log.info("PX4's first actuator controls at t=%.3f s: lockstep from here%s", plant.time_s,
+                             ", paced at the wall clock" if paced else "")
+            if send_gps:
+                next_gps_k = (plant.k // gps_steps + 1) * gps_steps
+            if controls is not None:
+                thrust, torque = wrench(geometry, motor_thrusts(controls.controls, max_thrust), rotors.arm_m, rotors.torque_ratio_m)
+            exchanges += 1
+            advance()
+        camera.flush_steps()
+        log.info("sitl-plant stopping at t=%.3f s: exchanges=%d rejected=%s touchdowns=%s", plant.time_s, exchanges,
+                 dict(rejected.counts), plant.touchdown_speeds_m_s)
+    return 0
+
+
+def _send_sensors(px4: _Px4Link, plant: Plant, origin: tuple[float, float, float], with_gps: bool, rng) -> None:
+    imu = plant.imu_sample
+    px4.conn.mav.hil_sensor_send(*hil_sensor(plant.time_us, imu.gyro_rad_s, imu.accel_m_s2, plant.state, origin[2], rng))
+    if with_gps:
+        px4.conn.mav.hil_gps_send(*hil_gps(plant.time_us, plant.state, origin))
