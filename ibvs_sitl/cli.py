@@ -116,6 +116,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="with --flight-stack ardupilot: fly a real ArduCopter SITL binary (build/sitl/bin/arducopter), "
                           "the plant as its JSON physics backend (by hand: it binds TCP ports on every interface)")
     run.add_argument("--ardupilot-truth-attitude", action="store_true", help="ArduPilot uses SITL's truth attitude, not EKF3")
+    run.add_argument("--px4-build", metavar="DIR",
+                     help="with --flight-stack px4: fly a real PX4 SITL build (PX4's build/px4_sitl_default), the plant "
+                          "as its external simulator, paced at the wall clock (by hand: PX4 binds UDP ports on every "
+                          "interface; docs/px4.md)")
     run.add_argument("--gcs", action="append", metavar="URL", default=[],
                      help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
                           "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
@@ -212,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--gcs: {exc}")
     if getattr(args, "ardupilot_bin", None) and (args.flight_stack != "ardupilot" or not Path(args.ardupilot_bin).is_file()):
         parser.error("--ardupilot-bin needs --flight-stack ardupilot and an existing ArduCopter SITL binary")
+    if getattr(args, "px4_build", None):
+        from ibvs_sitl.px4_sitl import px4_binary
+
+        if args.flight_stack != "px4" or px4_binary(Path(args.px4_build)) is None:
+            parser.error("--px4-build needs --flight-stack px4 and a PX4 SITL build folder (with bin/px4 and etc/)")
     # Ctrl-C and SIGTERM both end every child and exit 130, even when started with SIGINT ignored
     # (as a shell starts background jobs): the children run in sessions of their own
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -259,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
                                   log_level="DEBUG" if args.verbose else "INFO", flight_stack=args.flight_stack,
                                   ardupilot_bin=Path(args.ardupilot_bin) if args.ardupilot_bin else None,
-                                  ardupilot_truth_attitude=args.ardupilot_truth_attitude, control_rate_hz=args.control_rate,
+                                  ardupilot_truth_attitude=args.ardupilot_truth_attitude,
+                                  px4_build=Path(args.px4_build) if args.px4_build else None, control_rate_hz=args.control_rate,
                                   cpu=args.cpu)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:

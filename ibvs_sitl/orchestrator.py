@@ -53,6 +53,7 @@ from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
 from ibvs_sitl.metrics import summarize
+from ibvs_sitl.px4_sitl import companion_for_px4, free_px4_instance, px4_command, simulator_port
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
 from ibvs_sitl.trajectory import Trajectory
@@ -71,7 +72,8 @@ class SitlOptions:
     them; lockstep's two processes take turns, so one CPU spares them cross-CPU wake-ups), real-time clock, Zenoh router, ground-station
     links of the plant (pymavlink URLs), the processes' log level, the flight stack the plant plays
     (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), a real ArduCopter SITL
-    binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), configs."""
+    binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), or a real
+    PX4 SITL build (:mod:`ibvs_sitl.px4_sitl`), configs."""
 
     output_mode: str = "rates"
     duration_s: float | None = None
@@ -82,6 +84,7 @@ class SitlOptions:
     flight_stack: str = "px4"
     ardupilot_bin: Path | None = None
     ardupilot_truth_attitude: bool = False
+    px4_build: Path | None = None
     control_rate_hz: float | None = None
     cpu: int | None = None
     plant_config: Path = SITL_PLANT
@@ -255,7 +258,7 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
 
 def _placement(options: SitlOptions) -> set[int] | None:
     """The CPUs of a run's plant and companion (see :class:`SitlOptions`); None: no placement."""
-    if options.realtime or options.ardupilot_bin is not None or options.cpu == -1:
+    if options.realtime or options.ardupilot_bin is not None or options.px4_build is not None or options.cpu == -1:
         return None
     usable = sorted(os.sched_getaffinity(0))
     if options.cpu is not None:
@@ -303,11 +306,18 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         (folder / "ardupilot").mkdir(exist_ok=True)
         ardupilot_args = arducopter_args(options.ardupilot_bin, folder, plant, json_port, base_port, fc_port,
                                          options.ardupilot_truth_attitude)
+    px4 = None
+    if options.px4_build is not None:
+        instance = free_px4_instance()
+        companion = companion_for_px4(companion, instance)
+        px4 = px4_command(options.px4_build, folder, instance)
     plant_path, companion_path = write_configs(case, case_path, plant, companion, folder)
     py = sys.executable
     plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path), "--log-level", options.log_level]
     if ardupilot_args is not None:
         plant_args += ["--physics-backend", "ardupilot-json", "--json-port", str(json_port)]
+    if px4 is not None:  # PX4's lockstep is with the plant; the companion is paced by the wall clock
+        plant_args += ["--physics-backend", "px4-hil", "--hil-port", str(simulator_port(instance)), "--clock", "realtime"]
     companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path), "--tlog", str(folder / "companion.tlog"),
                       "--log-level", options.log_level]
     children: list[ChildProcess] = []
@@ -325,6 +335,9 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
             if ardupilot_args is not None:  # the plant steps only when ArduPilot sends servo packets
                 time.sleep(1.0)
                 children.append(ChildProcess("arducopter", ardupilot_args, folder / "ardupilot.log", {}, folder / "ardupilot"))
+            if px4 is not None:  # the plant's clock moves once PX4 has connected
+                time.sleep(1.0)
+                children.append(ChildProcess("px4", px4[0], folder / "px4.log", px4[1], px4[2]))
             # the observer must see the plant before anything moves: only then start the companion
             while obs.latest_time_s() < 0:
                 check()

@@ -1,0 +1,81 @@
+"""``ibvs-sitl run --flight-stack px4 --px4-build DIR``: a real PX4 SITL build as the flight
+controller, between the plant (its external simulator) and the companion.
+
+Three processes:
+
+* ``sitl-plant --physics-backend px4-hil --clock realtime`` (:mod:`sitl_plant.px4_hil_backend`):
+  physics, sensors and camera, on TCP ``4560 + i``;
+* PX4 (``DIR/bin/px4 -i i``) with the airframe ``configs/px4/22100_ibvs_plus``, copied into a
+  copy of ``DIR/etc`` in the run folder (the build is not touched): EKF2, commander, OFFBOARD,
+  the rate controller and the control allocation;
+* ``ibvs-companion`` on PX4's onboard link: PX4 sends it to UDP ``14540 + i``.
+
+``i`` is the first PX4 instance whose ports are free here. PX4 binds its UDP ports (14580,
+18570, 14280, 13030, each ``+ i``) on every interface: run it where that is acceptable (a
+container or a network namespace). Not run in CI (no PX4 build there): by hand, see docs/px4.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import shutil
+import socket
+from pathlib import Path
+
+from companion.config import CompanionConfig
+from ibvs_sitl.shipped import configs_dir
+
+__all__ = ["PX4_AIRFRAME", "PX4_MODEL", "px4_binary", "free_px4_instance", "simulator_port", "companion_for_px4", "px4_command"]
+
+PX4_AIRFRAME = configs_dir() / "px4" / "22100_ibvs_plus"
+PX4_MODEL = "ibvs_plus"
+_UDP_PORTS = (14540, 14580, 18570, 14280, 14030, 13030, 13280)
+_SIMULATOR_PORT = 4560
+
+
+def px4_binary(build: Path) -> Path | None:
+    """``build/bin/px4`` if ``build`` looks like a PX4 SITL build folder (it also has ``etc``)."""
+    binary = Path(build) / "bin" / "px4"
+    return binary if binary.is_file() and (Path(build) / "etc" / "init.d-posix").is_dir() else None
+
+
+def _free(port: int, kind: int) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_px4_instance(limit: int = 10) -> int:
+    """The first PX4 instance (0 ..) whose simulator and MAVLink ports are all free."""
+    for i in range(limit):
+        if _free(_SIMULATOR_PORT + i, socket.SOCK_STREAM) and all(_free(p + i, socket.SOCK_DGRAM) for p in _UDP_PORTS):
+            return i
+    raise OSError(f"no free PX4 instance among 0-{limit - 1}: their ports are taken")
+
+
+def simulator_port(instance: int) -> int:
+    """The TCP port PX4 instance ``instance`` connects to its simulator on."""
+    return _SIMULATOR_PORT + instance
+
+
+def companion_for_px4(companion: CompanionConfig, instance: int) -> CompanionConfig:
+    """``companion`` (the case's target and gains) on PX4's onboard link, out of lockstep (PX4's
+    lockstep is with its simulator; the companion talks to it over UDP)."""
+    return dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpin:127.0.0.1:{14540 + instance}", autopilot="px4"),
+                      clock=dc.replace(companion.clock, lockstep=False))
+
+
+def px4_command(build: Path, folder: Path, instance: int) -> tuple[list[str], dict[str, str], Path]:
+    """(command line, environment, working folder) of PX4 for a run in ``folder``: PX4's ``etc``
+    copied there with the airframe added."""
+    work = folder.resolve() / "px4"
+    etc = work / "etc"
+    shutil.rmtree(work, ignore_errors=True)
+    shutil.copytree(Path(build) / "etc", etc, symlinks=True)
+    shutil.copy(PX4_AIRFRAME, etc / "init.d-posix" / "airframes" / PX4_AIRFRAME.name)
+    (work / "instance").mkdir()
+    binary = px4_binary(build)
+    return [str(binary.resolve()), "-i", str(instance), "-d", str(etc)], {"PX4_SIM_MODEL": PX4_MODEL}, work / "instance"

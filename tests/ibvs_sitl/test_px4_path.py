@@ -1,0 +1,58 @@
+"""``ibvs-sitl run --flight-stack px4 --px4-build DIR`` without a PX4 build (CI has none; a real
+one is flown by hand, docs/px4.md): the build folder checked, PX4's ``etc`` copied with the
+airframe and the build left untouched, a free instance's ports, the companion on PX4's link."""
+
+import socket
+import subprocess
+import sys
+
+from companion.config import CompanionConfig
+from ibvs_sitl.px4_sitl import PX4_AIRFRAME, PX4_MODEL, companion_for_px4, free_px4_instance, px4_binary, px4_command, simulator_port
+
+
+def _fake_build(tmp_path):
+    build = tmp_path / "build"
+    (build / "bin").mkdir(parents=True)
+    (build / "bin" / "px4").write_text("#!/bin/sh\n")
+    airframes = build / "etc" / "init.d-posix" / "airframes"
+    airframes.mkdir(parents=True)
+    (airframes / "10016_none_iris").write_text("# PX4's own\n")
+    return build
+
+
+def test_a_build_folder_needs_the_binary_and_its_etc(tmp_path):
+    assert px4_binary(tmp_path) is None
+    build = _fake_build(tmp_path)
+    assert px4_binary(build) == build / "bin" / "px4"
+
+
+def test_px4_gets_a_copy_of_its_etc_with_the_airframe_and_the_build_is_untouched(tmp_path):
+    build = _fake_build(tmp_path)
+    args, env, cwd = px4_command(build, tmp_path / "run", 3)
+    etc = tmp_path / "run" / "px4" / "etc"
+    assert args == [str((build / "bin" / "px4").resolve()), "-i", "3", "-d", str(etc)]
+    assert env == {"PX4_SIM_MODEL": PX4_MODEL} and cwd.is_dir()
+    assert (etc / "init.d-posix" / "airframes" / PX4_AIRFRAME.name).read_text() == PX4_AIRFRAME.read_text()
+    assert PX4_AIRFRAME.name.endswith("_" + PX4_MODEL)  # PX4 finds an airframe by the model's name
+    assert sorted(p.name for p in (build / "etc" / "init.d-posix" / "airframes").iterdir()) == ["10016_none_iris"]
+
+
+def test_a_taken_simulator_port_moves_to_the_next_instance():
+    first = free_px4_instance()
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", simulator_port(first)))  # loopback: PX4 binds every interface, so that port is taken
+        assert free_px4_instance() > first
+
+
+def test_the_companion_listens_where_px4_sends_and_is_out_of_lockstep():
+    c = companion_for_px4(CompanionConfig(), 2)
+    assert c.mavlink.url == "udpin:127.0.0.1:14542" and c.mavlink.autopilot == "px4" and not c.clock.lockstep
+
+
+def test_the_cli_refuses_a_folder_that_is_no_px4_build(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--px4-build", str(tmp_path)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--px4-build needs" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot",
+                           "--px4-build", str(_fake_build(tmp_path))], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--px4-build needs" in proc.stderr
