@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -118,8 +119,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ardupilot-truth-attitude", action="store_true", help="ArduPilot uses SITL's truth attitude, not EKF3")
     run.add_argument("--px4-build", metavar="DIR",
                      help="with --flight-stack px4: fly a real PX4 SITL build (PX4's build/px4_sitl_default), the plant "
-                          "as its external simulator, paced at the wall clock (by hand: PX4 binds UDP ports on every "
-                          "interface; docs/px4.md)")
+                          "as its external simulator, paced at the wall clock; PX4 binds UDP ports on every interface, so "
+                          "the run goes into a private network namespace where unshare can make one (docs/px4.md)")
+    run.add_argument("--host-network", action="store_true",
+                     help="with --px4-build: stay in the host's network namespace (PX4's ports on every interface)")
     run.add_argument("--gcs", action="append", metavar="URL", default=[],
                      help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
                           "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
@@ -202,6 +205,22 @@ def _init(dest: Path) -> int:
     return 0
 
 
+def _into_private_network(argv: list[str]) -> None:
+    """Run this command again in a private network namespace (PX4 binds every interface), or say
+    why the host's is used."""
+    from ibvs_sitl.px4_sitl import PRIVATE_NETWORK_ENV, private_network_command
+
+    if os.environ.get(PRIVATE_NETWORK_ENV):
+        return
+    command = private_network_command(argv)
+    if command is None:
+        print("ibvs-sitl: no private network namespace here (unshare -n refused): PX4's UDP ports are open on every "
+              "interface for this run", file=sys.stderr, flush=True)
+        return
+    os.environ[PRIVATE_NETWORK_ENV] = "1"
+    os.execvp(command[0], command)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -221,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.flight_stack != "px4" or px4_binary(Path(args.px4_build)) is None:
             parser.error("--px4-build needs --flight-stack px4 and a PX4 SITL build folder (with bin/px4 and etc/)")
+        if not args.host_network:
+            _into_private_network(sys.argv[1:] if argv is None else argv)
     # Ctrl-C and SIGTERM both end every child and exit 130, even when started with SIGINT ignored
     # (as a shell starts background jobs): the children run in sessions of their own
     signal.signal(signal.SIGINT, signal.default_int_handler)

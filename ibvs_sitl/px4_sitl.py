@@ -11,26 +11,34 @@ Three processes:
 * ``ibvs-companion`` on PX4's onboard link: PX4 sends it to UDP ``14540 + i``.
 
 ``i`` is the first PX4 instance whose ports are free here. PX4 binds its UDP ports (14580,
-18570, 14280, 13030, each ``+ i``) on every interface: run it where that is acceptable (a
-container or a network namespace). Not run in CI (no PX4 build there): by hand, see docs/px4.md.
+18570, 14280, 13030, each ``+ i``) on every interface, so the whole run (the three processes and
+the observer) goes into a private network namespace of its own, with only a loopback, when
+``unshare`` can make one (:func:`private_network_command`; ``--host-network`` keeps the host's).
+Not run in CI (no PX4 build there): by hand, see docs/px4.md.
 """
 
 from __future__ import annotations
 
 import dataclasses as dc
+import os
 import shutil
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 from companion.config import CompanionConfig
 from ibvs_sitl.shipped import configs_dir
 
-__all__ = ["PX4_AIRFRAME", "PX4_MODEL", "px4_binary", "free_px4_instance", "simulator_port", "companion_for_px4", "px4_command"]
+__all__ = ["PX4_AIRFRAME", "PX4_MODEL", "PRIVATE_NETWORK_ENV", "px4_binary", "free_px4_instance", "simulator_port",
+           "companion_for_px4", "px4_command", "private_network_command"]
 
 PX4_AIRFRAME = configs_dir() / "px4" / "22100_ibvs_plus"
 PX4_MODEL = "ibvs_plus"
 _UDP_PORTS = (14540, 14580, 18570, 14280, 14030, 13030, 13280)
 _SIMULATOR_PORT = 4560
+PRIVATE_NETWORK_ENV = "IBVS_SITL_PRIVATE_NETWORK"
+"""Set inside the private network namespace (so a run re-executed there does not do it again)."""
 
 
 def px4_binary(build: Path) -> Path | None:
@@ -79,3 +87,16 @@ def px4_command(build: Path, folder: Path, instance: int) -> tuple[list[str], di
     (work / "instance").mkdir()
     binary = px4_binary(build)
     return [str(binary.resolve()), "-i", str(instance), "-d", str(etc)], {"PX4_SIM_MODEL": PX4_MODEL}, work / "instance"
+
+
+def private_network_command(argv: list[str]) -> list[str] | None:
+    """The command that runs ``ibvs-sitl`` with ``argv`` again inside a new network namespace with
+    its loopback up (``unshare -n``, ``-rn`` when not root), or None when this machine cannot make
+    one (no ``unshare`` or ``ip``, no permission) or this process already runs in one."""
+    if os.environ.get(PRIVATE_NETWORK_ENV) or not (shutil.which("unshare") and shutil.which("ip")):
+        return None
+    flags = ["-n"] if os.geteuid() == 0 else ["-r", "-n"]
+    probe = subprocess.run(["unshare", *flags, "ip", "link", "set", "lo", "up"], capture_output=True, timeout=10)
+    if probe.returncode != 0:
+        return None
+    return ["unshare", *flags, "sh", "-c", 'ip link set lo up && exec "$@"', "sh", sys.executable, "-m", "ibvs_sitl.cli", *argv]

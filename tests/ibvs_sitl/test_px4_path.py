@@ -56,3 +56,18 @@ def test_the_cli_refuses_a_folder_that_is_no_px4_build(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot",
                            "--px4-build", str(_fake_build(tmp_path))], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "--px4-build needs" in proc.stderr
+
+
+def test_the_run_can_go_into_a_private_network_namespace(monkeypatch):
+    from ibvs_sitl.px4_sitl import PRIVATE_NETWORK_ENV, private_network_command
+
+    command = private_network_command(["cases"])
+    if command is None:
+        return  # no unshare or no permission here: the CLI says so and stays on the host's network
+    assert command[0] == "unshare" and "-n" in command
+    # the same command with python itself in place of "-m ibvs_sitl.cli cases"
+    inside = subprocess.run(command[:-3] + ["-c", "import socket; print(socket.if_nameindex())"], capture_output=True,
+                            text=True, timeout=60)
+    assert inside.returncode == 0 and inside.stdout.strip() == "[(1, 'lo')]", inside.stdout + inside.stderr  # only a loopback
+    monkeypatch.setenv(PRIVATE_NETWORK_ENV, "1")
+    assert private_network_command(["cases"]) is None  # already inside: never twice
