@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -58,6 +59,9 @@ _HEARTBEAT_PERIOD_S = 1.0
 _IMU_SILENT_S = 1.0
 _REPORT_PERIOD_S = 5.0
 _RECEIVE_WAIT_S = 0.01
+_ZENOH_CLOSE_S = 2.0
+"""How long the daemon waits for its Zenoh session to close before it exits without it
+(docker/compose.yaml gives it 5 s from SIGTERM in all)."""
 _TIMESYNC_PERIOD_S = 0.5
 
 
@@ -106,6 +110,7 @@ class Companion:
         self.config = config
         self.status = status or StatusFile(None, "ibvs-companion")
         self.stop_requested = False
+        self.zenoh_closed = True  # False when its session would not close on the way out
         self.once = OnceLog(log)
         self.store = FeatureStore(self.once)
         self.step = ControlStep(config)
@@ -346,8 +351,12 @@ class Companion:
             link.close()
             if ros2_node is not None:
                 ros2_node.close()
-            session.close()
-            log_event(log, "stop", exit_code=0)
+            self.zenoh_closed = close_within(session.close, _ZENOH_CLOSE_S)
+            if self.zenoh_closed:
+                log_event(log, "stop", exit_code=0)
+            else:
+                log_event(log, "stop", exit_code=0, zenoh=f"session not closed within {_ZENOH_CLOSE_S:g} s "
+                          "(a peer gone without closing its link): exiting without it")
         return 0
 
     def report(self) -> None:
@@ -414,6 +423,16 @@ def _overrides(args) -> dict[str, dict]:
     }
 
 
+def close_within(close, timeout_s: float) -> bool:
+    """Call ``close()`` in a thread of its own; False if it has not returned within ``timeout_s``.
+    A Zenoh session closing towards a peer that vanished without a word (a container removed)
+    waits for that link to time out, past a container's stop grace period."""
+    done = threading.Thread(target=close, name="zenoh-close", daemon=True)
+    done.start()
+    done.join(timeout_s)
+    return not done.is_alive()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_logging(level_of(args), args.log_file)
@@ -438,7 +457,11 @@ def main(argv: list[str] | None = None) -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, on_signal)
     signal.signal(signal.SIGHUP, on_hangup)
-    return companion.run(args.tlog)
+    code = companion.run(args.tlog)
+    if not companion.zenoh_closed:  # its runtime would hang the interpreter's exit too
+        logging.shutdown()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":

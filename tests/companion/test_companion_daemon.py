@@ -225,3 +225,16 @@ def test_a_control_rate_below_the_imu_rate_answers_every_other_sample_and_asks_t
     asks = {(int(m.param1), int(m.param2)) for m in fcu.received
             if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
     assert asks == {(mav.MAVLINK_MSG_ID_HIGHRES_IMU, 10000), (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10000)}
+
+
+def test_a_zenoh_close_that_hangs_is_given_up_after_its_timeout():
+    """On docker stop the daemon has 5 s: a session closing towards a peer container that vanished
+    waited for that link's timeout, past the grace period, and the stop line was never logged."""
+    from companion.daemon import close_within
+
+    released = threading.Event()
+    started = time.monotonic()
+    assert close_within(released.wait, 0.3) is False
+    assert 0.3 <= time.monotonic() - started < 1.0
+    released.set()
+    assert close_within(lambda: None, 0.3) is True
