@@ -53,16 +53,13 @@ _pack_crc = struct.Struct("<H").pack
 class FastMessage:
     """A decoded message with pymavlink's field names and accessors (see the module docstring)."""
 
-    def __init__(self, name: str, fields: dict, msgbuf: bytes, seq: int, system: int, component: int, msg_id: int):
+    def __init__(self, name: str, fields: dict, msgbuf: bytes, seq: int, system: int, component: int):
         self.__dict__.update(fields)
-        self._type, self._msgbuf, self._seq, self._system, self._component, self._id = name, msgbuf, seq, system, component, msg_id
+        self._type, self._msgbuf, self._seq, self._system, self._component = name, msgbuf, seq, system, component
         self._fieldnames = list(fields)
 
     def get_type(self) -> str:
         return self._type
-
-    def get_msgId(self) -> int:
-        return self._id
 
     def get_srcSystem(self) -> int:
         return self._system
@@ -75,9 +72,6 @@ class FastMessage:
 
     def get_msgbuf(self) -> bytes:
         return self._msgbuf
-
-    def get_signed(self) -> bool:
-        return False
 
     def to_dict(self) -> dict:
         return {"mavpackettype": self._type, **{name: self.__dict__[name] for name in self._fieldnames}}
@@ -135,7 +129,7 @@ def decode_frame(frame: bytes) -> FastMessage | None:
     end = _HEADER_LEN + length
     if _crc16(frame[1:end] + layout.crc_extra).crc != _crc_unpack(frame, end)[0]:
         return None
-    return FastMessage(layout.name, layout.values(frame[_HEADER_LEN:end]), frame, frame[4], frame[5], frame[6], msg_id)
+    return FastMessage(layout.name, layout.values(frame[_HEADER_LEN:end]), frame, frame[4], frame[5], frame[6])
 
 
 def send(link, msg_id: int, *args) -> None:
@@ -154,7 +148,7 @@ def send(link, msg_id: int, *args) -> None:
     m.total_packets_sent += 1
     m.total_bytes_sent += len(buf)
     if m.send_callback is not None:
-        m.send_callback(FastMessage(layout.name, layout.values(payload), buf, header[4], header[5], header[6], msg_id),
+        m.send_callback(FastMessage(layout.name, layout.values(payload), buf, header[4], header[5], header[6]),
                         *m.send_callback_args, **m.send_callback_kwargs)
 
 
