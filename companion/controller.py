@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from companion.frames import floats
 from companion.moments import wrap_alpha
 
 __all__ = ["VirtualSpringGains", "ControlOutput", "virtual_spring_control", "feature_error"]
@@ -97,9 +98,10 @@ def virtual_spring_control(
 
     At ``s = s*``, level and at rest it returns ``(m g, 0)``.
     """
-    dx, dy, da, dalpha = feature_error(s, s_star).tolist()
+    (sx_, sy_, sa, salpha), (tx_, ty_, ta, talpha) = floats(s), floats(s_star)  # as feature_error, in floats
+    dx, dy, da, dalpha = sx_ - tx_, sy_ - ty_, sa - ta, wrap_alpha(salpha - talpha)
     P = jacobian.tolist() if isinstance(jacobian, np.ndarray) else [list(row) for row in jacobian]
-    yx, yy, yz = (float(v) for v in gravity_dir_flu)
+    yx, yy, yz = floats(gravity_dir_flu)
     m_g = gains.mass_kg * gains.gravity_m_s2
     kv_a, kv_alpha = gains.k_v[0] * da, gains.k_v[1] * dalpha  # K_v ds_v
 
@@ -114,9 +116,11 @@ def virtual_spring_control(
     kx, ky, kz = gains.k_spring
     sx, sy, sz = kx * yx, ky * yy, kz * (yz + 1.0)  # K (y - e_g)
     spring = (-yz * sy + yy * sz, yz * sx - yx * sz, -yy * sx + yx * sy)  # [y]x K (y - e_g)
-    wx, wy, wz = (float(v) for v in omega_flu_rad_s)
+    omega, gamma, (pa, palpha) = floats(omega_flu_rad_s), gains.gamma, (P[2], P[3])
+    (hx0, hy0, hz0), (hx1, hy1, hz1) = h_h
     torque = np.array([
-        -(P[2][3 + j] * kv_a + P[3][3 + j] * kv_alpha) - (h_h[0][j] * dx + h_h[1][j] * dy) + spring[j] - gains.gamma * w
-        for j, w in enumerate((wx, wy, wz))
+        -(pa[3] * kv_a + palpha[3] * kv_alpha) - (hx0 * dx + hx1 * dy) + spring[0] - gamma * omega[0],
+        -(pa[4] * kv_a + palpha[4] * kv_alpha) - (hy0 * dx + hy1 * dy) + spring[1] - gamma * omega[1],
+        -(pa[5] * kv_a + palpha[5] * kv_alpha) - (hz0 * dx + hz1 * dy) + spring[2] - gamma * omega[2],
     ])
     return ControlOutput(thrust_n=thrust, torque_nm=torque)

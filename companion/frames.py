@@ -34,6 +34,7 @@ __all__ = [
     "quat_from_axis_angle",
     "quat_from_euler",
     "quat_integrate",
+    "turned",
     "yaw_of",
     "tilt_of",
     "gravity_direction",
@@ -120,6 +121,13 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     integrated without error; the result is renormalised.
     """
     wx, wy, wz = floats(omega_flu)
+    return np.array(turned(*floats(q), wx, wy, wz, dt_s))
+
+
+def turned(pw: float, px: float, py: float, pz: float, wx: float, wy: float, wz: float,
+           dt_s: float) -> tuple[float, float, float, float]:
+    """:func:`quat_integrate` on plain floats: ``(w, x, y, z)`` turned at the body rate
+    ``(wx, wy, wz)`` (rad/s, FLU) for ``dt_s``, renormalised, ``w >= 0``."""
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)
     angle = rate * dt_s
     if angle < 1e-12:
@@ -127,7 +135,6 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     else:
         sin_half = math.sin(0.5 * angle) / rate
         dw, dx, dy, dz = math.cos(0.5 * angle), sin_half * wx, sin_half * wy, sin_half * wz
-    pw, px, py, pz = floats(q)
     w = pw * dw - px * dx - py * dy - pz * dz
     x = pw * dx + px * dw + py * dz - pz * dy
     y = pw * dy - px * dz + py * dw + pz * dx
@@ -135,7 +142,7 @@ def quat_integrate(q: np.ndarray, omega_flu: np.ndarray, dt_s: float) -> np.ndar
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0:
         n = -n
-    return np.array([w / n, x / n, y / n, z / n])
+    return w / n, x / n, y / n, z / n
 
 
 def yaw_of(q: np.ndarray) -> float:
@@ -153,8 +160,8 @@ def tilt_of(q: np.ndarray) -> float:
 
 def gravity_direction(q: np.ndarray) -> np.ndarray:
     """Unit gravity direction in body FLU, ``y = R(q)^T (0, 0, -1)``; level gives (0, 0, -1)."""
-    w, x, y, z = q
-    return -np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+    w, x, y, z = floats(q)
+    return np.array([2 * (w * y - x * z), -2 * (y * z + w * x), 2 * (x * x + y * y) - 1])
 
 _S = 1.0 / math.sqrt(2.0)
 _Q_NED_ENU = np.array([0.0, _S, _S, 0.0])  # 180 deg about (1, 1, 0)/sqrt(2)

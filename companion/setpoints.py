@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.frames import flu_to_frd, quat_enu_flu_to_ned_frd
+from companion.frames import floats, flu_to_frd, quat_enu_flu_to_ned_frd
 
 __all__ = ["OutputConfig", "RateCommand", "TorqueCommand", "SetpointMapper"]
 
@@ -86,12 +86,12 @@ class SetpointMapper:
         """The command of eq. 56's thrust (N) and torque (N m, FLU) at the IMU sample's rate
         (rad/s, FLU) and attitude (w, x, y, z: FLU -> ENU; sent only with ``rates_with_attitude``)."""
         thrust = self._thrust(thrust_n)
-        if self.config.mode == "rates":
-            rates_flu = gyro_flu_rad_s + torque_flu_nm / np.asarray(self.config.rate_gain_nm_s)
+        if self.config.mode == "rates":  # rate_sp = gyro + tau / rate_gain, FLU -> FRD, in plain floats
+            (gx, gy, gz), (tx, ty, tz), (kx, ky, kz) = floats(gyro_flu_rad_s), floats(torque_flu_nm), self.config.rate_gain_nm_s
             attitude = None
             if self.config.rates_with_attitude and attitude_enu_flu is not None:
                 attitude = quat_enu_flu_to_ned_frd(np.asarray(attitude_enu_flu, dtype=float))
-            return RateCommand(flu_to_frd(rates_flu), thrust, attitude)
+            return RateCommand(np.array([gx + tx / kx, -(gy + ty / ky), -(gz + tz / kz)]), thrust, attitude)
         torque = flu_to_frd(torque_flu_nm) / np.asarray(self.config.torque_max_nm)
         if np.any(np.abs(torque) > 1.0):
             self.torque_saturations += 1

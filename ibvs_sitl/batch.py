@@ -199,7 +199,8 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         lines += ["", "## Level mode against the paper's (in process)", "",
                   "Beyond the paper (`docs/level-mode.md`): the paper's mode with its d1 = 10 kg/m against the level mode "
                   "at d1 = 10, 0.05 and 0 kg/m; 2 px point noise in Case 6. In-process runs of the same cores "
-                  "(`python -m ibvs_sitl.level_report`), rotors unlimited as in the cases.", "", comparison, "",
+                  "(`python -m ibvs_sitl.level_report`), rotors unlimited as in the cases, setpoints at the rate of the "
+                  "command above (each case's own without `--control-rate`).", "", comparison, "",
                   "### Rotor saturation: how far each mode reaches", "",
                   "Rotors limited to 0-6 N each (24 N, thrust-to-weight 2.7, as `configs/plant.toml`); start at the given "
                   "height, offset diagonally, yaw 0.2 pi, goal Point A; paper mode with d1 = 10 and K = 100, level mode "
@@ -243,11 +244,12 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: 
     report.parent.mkdir(parents=True, exist_ok=True)
     level_tables = None
     if not cases:
-        from ibvs_sitl.level_report import (comparison_rows, comparison_table, robustness_rows, robustness_table,
-                                            saturation_sweep, sweep_table)
+        from ibvs_sitl.level_report import level_tables as make_level_tables
 
         print("level-mode tables (in process) ...", file=sys.stderr)
-        level_tables = (comparison_table(comparison_rows()), sweep_table(saturation_sweep()), robustness_table(robustness_rows()))
-    _report(results, verdicts, report, "ibvs-sitl batch " + " ".join(Path(c).stem for c in cases), level_tables)
+        level_tables = make_level_tables(control_rate_hz)
+    command = " ".join(["ibvs-sitl batch", *(Path(c).stem for c in cases),
+                        *([] if control_rate_hz is None else [f"--control-rate {control_rate_hz:g}"])])
+    _report(results, verdicts, report, command, level_tables)
     print(f"wrote {report}", file=sys.stderr)
     return 0 if all("error" not in r for r in results.values()) else 1

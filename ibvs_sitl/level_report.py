@@ -1,24 +1,28 @@
-"""The level mode against the paper's, in process: the comparison table and the saturation sweep.
+"""The level mode against the paper's, in process: the comparison, the saturation sweep, the robustness table.
 
-Both run :func:`ibvs_sitl.closed_loop.simulate` (the same cores as the two
-processes, no I/O; landmark points with Gaussian noise, no blob rendering).
-``python -m ibvs_sitl.level_report`` prints the two markdown tables;
-``ibvs-sitl batch`` puts them into ``docs/reproduction.md``.
+All run :func:`ibvs_sitl.closed_loop.simulate` (the same cores as the two
+processes, no I/O; landmark points with Gaussian noise, no blob rendering),
+the runs of all three tables in one pool on both cores, longest first.
+``python -m ibvs_sitl.level_report [--control-rate HZ]`` prints the three
+markdown tables; ``ibvs-sitl batch`` puts them into ``docs/reproduction.md``
+(at its ``--control-rate``, if given).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from concurrent.futures import ProcessPoolExecutor
 
-from ibvs_sitl.case import Case, load_case
+from ibvs_sitl.case import Case, load_case, with_control_rate
 from sitl_plant.world import Pose
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 
-__all__ = ["comparison_rows", "comparison_table", "saturation_sweep", "sweep_table", "robustness_rows", "robustness_table"]
+__all__ = ["comparison_jobs", "comparison_table", "sweep_jobs", "sweep_table", "robustness_jobs", "robustness_table",
+           "measure_all", "level_tables"]
 
 CASES = configs_dir() / "cases"
 ROTOR_LIMITS_N = (0.0, 6.0)  # per rotor, as configs/plant.toml: 24 N total, thrust-to-weight 2.7
@@ -45,21 +49,24 @@ def _measure(case: Case) -> dict:
             "saturated": float(run.saturated.mean()), "frames_lost": int(run.frames_dropped)}
 
 
-def _measure_all(jobs: list[tuple]) -> list[tuple]:
-    """Run the case (last item) of every job on both cores; returns (job labels..., metrics)."""
+def measure_all(jobs: list[tuple], control_rate_hz: float | None = None) -> list[tuple]:
+    """Run the case (last item) of every job, on both cores, the longest first (so that no core waits
+    alone at the end), at ``control_rate_hz`` if given; returns (job labels..., metrics) in job order."""
+    cases = [job[-1] if control_rate_hz is None else with_control_rate(job[-1], control_rate_hz) for job in jobs]
+    order = sorted(range(len(cases)), key=lambda i: -cases[i].info.duration_s)
     with ProcessPoolExecutor(max_workers=2) as pool:
-        results = list(pool.map(_measure, [job[-1] for job in jobs]))
-    return [(*job[:-1], r) for job, r in zip(jobs, results)]
+        done = dict(zip(order, pool.map(_measure, [cases[i] for i in order])))
+    return [(*job[:-1], done[i]) for i, job in enumerate(jobs)]
 
 
-def comparison_rows() -> list[tuple[str, str, float, dict]]:
-    """(case, mode, d1, metrics): paper at d1 = 10 and level at d1 = 10, 0.05, 0 for Cases 1, 5, 6."""
+def comparison_jobs() -> list[tuple[str, str, float, Case]]:
+    """(case, mode, d1, case to run): paper at d1 = 10 and level at d1 = 10, 0.05, 0 for Cases 1, 5, 6."""
     jobs = []
     for n in (1, 5, 6):
         jobs.append((f"case{n}", "paper", 10.0, _with(load_case(CASES / f"case{n}.toml"), d1=10.0)))
         for d1 in (10.0, 0.05, 0.0):
             jobs.append((f"case{n}", "level", d1, _with(load_case(CASES / f"case{n}-level.toml"), d1=d1)))
-    return _measure_all(jobs)
+    return jobs
 
 
 def _t(r: dict) -> str:
@@ -74,8 +81,9 @@ def comparison_table(rows) -> str:
     return "\n".join(lines)
 
 
-def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 2.0, 5.0)) -> list[tuple[str, float, float, dict]]:
-    """Start (offset, offset, height) with yaw 0.2 pi -> Point A, rotors limited to 0-6 N each."""
+def sweep_jobs(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 2.0, 5.0)) -> list[tuple[str, float, float, Case]]:
+    """(mode, height, offset, case to run): start (offset, offset, height) with yaw 0.2 pi -> Point A,
+    rotors limited to 0-6 N each."""
     jobs = []
     for mode, path, d1 in (("paper", CASES / "case1.toml", 10.0), ("level", CASES / "case1-level.toml", 0.05)):
         base = load_case(path)
@@ -84,7 +92,7 @@ def saturation_sweep(heights=(5.5, 10.0, 15.0, 20.0, 30.0), offsets=(0.5, 2.0, 5
                 case = _with(base, d1=d1, limits=ROTOR_LIMITS_N, start=Pose((off / math.sqrt(2), off / math.sqrt(2), h), 0.2 * math.pi),
                              duration_s=30.0 + 2.0 * h)
                 jobs.append((mode, h, off, case))
-    return _measure_all(jobs)
+    return jobs
 
 
 def sweep_table(rows) -> str:
@@ -99,9 +107,9 @@ ROBUSTNESS_CASES = ("case1-bias", "case1-bias-level", "case1-wind", "case1-wind-
                     "case6", "case6-level")
 
 
-def robustness_rows() -> list[tuple[str, dict]]:
-    """(case, metrics) of the shipped bias, wind, far-start and noise cases, both modes."""
-    return _measure_all([(name, load_case(CASES / f"{name}.toml")) for name in ROBUSTNESS_CASES])
+def robustness_jobs() -> list[tuple[str, Case]]:
+    """(case name, case to run): the shipped bias, wind, far-start and noise cases, both modes."""
+    return [(name, load_case(CASES / f"{name}.toml")) for name in ROBUSTNESS_CASES]
 
 
 def robustness_table(rows) -> str:
@@ -114,9 +122,14 @@ def robustness_table(rows) -> str:
     return "\n".join(lines)
 
 
+def level_tables(control_rate_hz: float | None = None) -> tuple[str, str, str]:
+    """The comparison, sweep and robustness tables (markdown), their runs in one pool."""
+    parts = (comparison_jobs(), sweep_jobs(), robustness_jobs())
+    rows = measure_all([job for part in parts for job in part], control_rate_hz)
+    a, b = len(parts[0]), len(parts[0]) + len(parts[1])
+    return comparison_table(rows[:a]), sweep_table(rows[a:b]), robustness_table(rows[b:])
+
+
 if __name__ == "__main__":
-    print(comparison_table(comparison_rows()))
-    print()
-    print(sweep_table(saturation_sweep()))
-    print()
-    print(robustness_table(robustness_rows()))
+    rate = float(sys.argv[sys.argv.index("--control-rate") + 1]) if "--control-rate" in sys.argv else None
+    print("\n\n".join(level_tables(rate)))

@@ -262,7 +262,8 @@ class FlightController:
             if sp.rates_flu_rad_s is not None:
                 rates_sp = rates_sp + sp.rates_flu_rad_s
             return thrust, self.rate_loop(rates_sp, gyro_flu)
-        return thrust, np.clip(sp.torque_flu_norm, -1.0, 1.0) * np.asarray(p.torque_max_nm)
+        (ux, uy, uz), (mx, my, mz) = floats(sp.torque_flu_norm), p.torque_max_nm  # floats: np.clip costs 3 us
+        return thrust, np.array([min(max(ux, -1.0), 1.0) * mx, min(max(uy, -1.0), 1.0) * my, min(max(uz, -1.0), 1.0) * mz])
 
     def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, np.ndarray]:
         p = self.params

@@ -28,10 +28,13 @@ class Contact:
     touchdown_speed_m_s: float | None = None
 
 
+_AIRBORNE = Contact(False)
+
+
 def ground_contact(state: RigidBodyState, gear_height_m: float, was_on_ground: bool) -> tuple[RigidBodyState, Contact]:
     """Apply the ground to ``state``; returns the constrained state and the contact."""
     if state.position_m[2] > gear_height_m:
-        return state, Contact(False)
+        return state, _AIRBORNE
     vz = float(state.velocity_m_s[2])
     touchdown = None if was_on_ground else max(-vz, 0.0)
     position = np.array([state.position_m[0], state.position_m[1], gear_height_m])

@@ -48,15 +48,21 @@ class Imu:
 
     def sample(self, omega_flu_rad_s: np.ndarray, specific_force_flu_m_s2: np.ndarray) -> ImuSample:
         n = self.noise
-        gyro = [w + b for w, b in zip(floats(omega_flu_rad_s), n.gyro_bias_rad_s)]
+        bx, by, bz = n.gyro_bias_rad_s
+        wx, wy, wz = floats(omega_flu_rad_s)
+        gyro = [wx + bx, wy + by, wz + bz]
         accel = floats(specific_force_flu_m_s2)
         if n.gyro_rad_s > 0:
-            gyro = [g + e for g, e in zip(gyro, self._rng.normal(0.0, n.gyro_rad_s, 3).tolist())]
+            ex, ey, ez = self._rng.normal(0.0, n.gyro_rad_s, 3).tolist()
+            gyro = [gyro[0] + ex, gyro[1] + ey, gyro[2] + ez]
         if n.accel_m_s2 > 0:
-            accel = [a + e for a, e in zip(accel, self._rng.normal(0.0, n.accel_m_s2, 3).tolist())]
+            ex, ey, ez = self._rng.normal(0.0, n.accel_m_s2, 3).tolist()
+            accel = [accel[0] + ex, accel[1] + ey, accel[2] + ez]
         return ImuSample(_saturated(gyro, GYRO_FULL_SCALE_RAD_S), _saturated(accel, ACCEL_FULL_SCALE_M_S2))
 
 
 def _saturated(v: list[float], full_scale: float) -> np.ndarray:
     """``v`` clipped to +-full_scale (NaN stays NaN, as np.clip leaves it), plain floats: np.clip costs 3 us."""
+    if -full_scale <= min(v) and max(v) <= full_scale:  # the usual case; a NaN fails it and is looked at below
+        return np.array(v)
     return np.array([x if -full_scale <= x <= full_scale or x != x else math.copysign(full_scale, x) for x in v])

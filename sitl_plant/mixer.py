@@ -48,10 +48,14 @@ class Mixer:
         self._inverse_rows = [tuple(row) for row in np.linalg.inv(self.allocation.T).tolist()]
         self.limits = limits
 
+    def _demanded(self, thrust_n: float, torque_nm) -> list[float]:
+        """Unclamped rotor thrusts (N) of a demand: ``M^-T u`` in plain floats (a 4x4 numpy product costs 2 us)."""
+        tx, ty, tz = floats(torque_nm)
+        return [a * thrust_n + b * tx + c * ty + d * tz for a, b, c, d in self._inverse_rows]
+
     def rotor_thrusts(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
         """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
-        tx, ty, tz = floats(torque_nm)
-        demanded = [a * thrust_n + b * tx + c * ty + d * tz for a, b, c, d in self._inverse_rows]
+        demanded = self._demanded(thrust_n, torque_nm)
         lo, hi = self.limits.min_n, self.limits.max_n
         if lo <= min(demanded) and max(demanded) <= hi:
             return np.array(demanded), False
@@ -63,10 +67,12 @@ class Mixer:
         return float(u[0]), u[1:]
 
     def realise(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[float, np.ndarray, bool]:
-        """The wrench the rotors actually produce for a demand, and the saturation flag."""
-        rotors, saturated = self.rotor_thrusts(thrust_n, torque_nm)
-        if not saturated:  # the demand itself, without the round trip's rounding
-            return float(thrust_n), np.array(torque_nm, dtype=float), False
-        thrust, torque = self.wrench(rotors)
-        return thrust, torque, saturated
-
+        """The wrench the rotors actually produce for a demand, and the saturation flag. Within the
+        limits that is the demand itself (``torque_nm`` returned as given: callers do not modify it),
+        without the round trip's rounding."""
+        demanded = self._demanded(thrust_n, torque_nm)
+        lo, hi = self.limits.min_n, self.limits.max_n
+        if lo <= min(demanded) and max(demanded) <= hi:
+            return float(thrust_n), torque_nm, False
+        thrust, torque = self.wrench(np.clip(demanded, lo, hi))
+        return thrust, torque, True

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import floats, quat_integrate
+from companion.frames import floats, turned
 
 __all__ = ["RigidBodyParams", "RigidBodyState", "step", "specific_force", "energy"]
 
@@ -77,9 +77,9 @@ def _implicit_quadratic_drag(c: float, beta: float) -> float:
     return math.copysign(u, c)
 
 
-def _rotation(q: np.ndarray) -> tuple[float, ...]:
-    """Row-major entries of R(q) (body FLU -> world) as floats: plain arithmetic beats 3x3 numpy here."""
-    w, x, y, z = q.tolist()
+def _rotation(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """Row-major entries of R(q) (body FLU -> world) of a unit quaternion's floats: plain arithmetic
+    beats 3x3 numpy here."""
     return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
@@ -94,8 +94,11 @@ def step(
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RigidBodyState:
     """Advance ``state`` by ``dt_s`` under constant thrust (N) and torque (N m, FLU), in air moving
-    at ``wind_m_s`` (world, m/s)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(state.quat)
+    at ``wind_m_s`` (world, m/s). Plain-float arithmetic throughout (numpy on 3-vectors costs more
+    than the arithmetic); ``tests/sitl_plant/test_rigid_body.py`` checks it against a numpy
+    reference of the same scheme."""
+    qw, qx, qy, qz = state.quat.tolist()
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)
     m, g = params.mass_kg, params.gravity_m_s2
     vx, vy, vz = state.velocity_m_s.tolist()
     a = thrust_n / m
@@ -112,7 +115,6 @@ def step(
     nvz = r20 * ux + r21 * uy + r22 * uz + az_
     x, y, z = state.position_m.tolist()
     h = 0.5 * dt_s
-    position = np.array([x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz)])
 
     wx, wy, wz = state.omega_rad_s.tolist()
     ix, iy, iz = params.inertia_kg_m2
@@ -123,18 +125,19 @@ def step(
     nwx = _implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, d2 / ix)
     nwy = _implicit_quadratic_drag(wy + dt_s * (ty - gy) / iy, d2 / iy)
     nwz = _implicit_quadratic_drag(wz + dt_s * (tz - gz) / iz, d2 / iz)
-    quat = quat_integrate(state.quat, (0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz)), dt_s)
-    return RigidBodyState(position, np.array([nvx, nvy, nvz]), quat, np.array([nwx, nwy, nwz]))
+    quat = turned(qw, qx, qy, qz, 0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz), dt_s)
+    return RigidBodyState(np.array((x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz))),
+                          np.array((nvx, nvy, nvz)), np.array(quat), np.array((nwx, nwy, nwz)))
 
 
 def specific_force(
     before: RigidBodyState, after: RigidBodyState, params: RigidBodyParams, dt_s: float
 ) -> np.ndarray:
     """Accelerometer specific force (m/s^2, body FLU of ``after``) over one step: R^T (a - g)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(after.quat)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(*after.quat.tolist())
     (bx, by, bz), (vx, vy, vz) = before.velocity_m_s.tolist(), after.velocity_m_s.tolist()
     ax, ay, az = (vx - bx) / dt_s, (vy - by) / dt_s, (vz - bz) / dt_s + params.gravity_m_s2
-    return np.array([r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az])
+    return np.array((r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az))
 
 
 def energy(state: RigidBodyState, params: RigidBodyParams) -> float:
