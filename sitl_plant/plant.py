@@ -125,6 +125,14 @@ class Plant:
             self.frame_seq += 1
         return Frame(img, stamp_ns=self.time_us * 1000, seq=seq)
 
+    def setpoints_matter(self) -> bool:
+        """Whether an offboard setpoint can move the vehicle now or later in this flight: not while
+        the flight controller descends by itself (AUTO_LAND, AUTO_RTL) nor once it has disarmed
+        after a flight."""
+        if self.fc.mode in DESCENDING_MODES:
+            return False
+        return self.fc.armed or self.release_time_us is None
+
     def landed(self) -> bool:
         return self.on_ground or self.held
 

@@ -19,7 +19,12 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      answer was lost (the companion answers a repeated sample with the setpoint it
      already computed for it), and a wait longer than ``lockstep_timeout_s``
      (wall) falls back to real-time pacing until answers resume (logged). A companion that answers every step after it has
-     the frame of that step's CAMERA_TRIGGER makes the run deterministic;
+     the frame of that step's CAMERA_TRIGGER makes the run deterministic.
+     While the flight controller flies by itself and no setpoint can move the vehicle (AUTO_LAND or
+     AUTO_RTL, or disarmed after a flight: the companion asked for LAND, or offboard was lost), a
+     step waits for nothing: the run goes on as fast as the plant steps (frames still block on a
+     slow subscriber), and waits again once the vehicle is armed in a mode that takes setpoints
+     (both logged);
 4. advance the plant one step.
 
 Every physics step's truth, command and setpoint goes out in batches on
@@ -174,10 +179,14 @@ class RealtimePacer:
 class LockstepPacer:
     """Steps when the setpoint stamped for the step has arrived (see the module docstring)."""
 
-    def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag, idle=lambda: None):
+    def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag, idle=lambda: None,
+                 setpoints_matter=lambda: True):
+        """``setpoints_matter()``: whether a setpoint can move the vehicle now (else no step waits)."""
         self.server, self.step_s, self.timeout_s, self.stop, self.idle = server, step_s, timeout_s, stop, idle
+        self.setpoints_matter = setpoints_matter
         self.started = False
         self.free_running = False
+        self.flying_itself = False
         self.resent = 0
 
     def _answered(self, k: int) -> bool:
@@ -195,13 +204,17 @@ class LockstepPacer:
                 _wait(self.server, 0.01, self.idle)
             self.started = True
             return
-        if not self.server.imu_sent:  # nothing to answer at this step: the last setpoint holds
+        if self.setpoints_matter() == self.flying_itself:
+            self.flying_itself = not self.flying_itself
+            log.info("lockstep: %s at step %d", "the flight controller flies by itself (no setpoint moves the vehicle): "
+                     "stepping without waiting" if self.flying_itself else "setpoints matter again: waiting for them", k)
+        if not self.server.imu_sent or self.flying_itself:  # nothing to answer at this step: the last setpoint holds
             if k % _IDLE_POLL_EVERY == 0:  # input waits for the next exchange, or at most this many steps
                 self.server.poll()
             return
         deadline = begin + (self.step_s if self.free_running else self.timeout_s)
         resend_at = begin + _LOCKSTEP_RESEND_S
-        while not self.stop.requested and not self._answered(k):
+        while not self.stop.requested and not self._answered(k) and self.setpoints_matter():  # LAND asked for meanwhile
             now = time.perf_counter()
             remaining = deadline - now
             if remaining <= 0:
@@ -247,7 +260,8 @@ def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, 
         camera = CameraPublisher(session, config)
         server.event_listeners.append(camera.publish_event)
         if config.clock.mode == "lockstep":
-            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report)
+            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report,
+                                  setpoints_matter=plant.setpoints_matter)
         else:
             pacer = RealtimePacer(server, plant.step_s, stop, report)
         log.info("sitl-plant up: autopilot=%s clock=%s mavlink=%s gcs=%s zenoh=%s listen=%s connect=%s case=%s",

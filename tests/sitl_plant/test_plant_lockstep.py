@@ -95,3 +95,40 @@ def test_two_lockstep_runs_give_identical_telemetry():
     assert texts[:2] == ["mode STABILIZED -> OFFBOARD", "armed"]  # each after its own ACK, whatever the timing
     assert first == second
     print(f"lockstep: 2.5 s sim in {wall:.2f} s wall ({2.5 / wall:.2f}x real time)")
+
+
+def test_lockstep_steps_without_waiting_once_the_flight_controller_lands_by_itself():
+    """After LAND no setpoint can move the vehicle: the plant neither waits for the setpoints the
+    companion stopped sending (1 s each, then real-time pacing, before) nor slows the run down;
+    armed again in OFFBOARD it would wait again."""
+    port = free_port()
+    with running(plant_args(port, free_tcp_port(), "--config", str(SITL_PLANT), "--case", HOVER_CASE)) as proc:
+        link = gcs_link(port)
+        hello(link)
+        landed_at = None
+        while True:
+            msg = link.recv_match(type=["HIGHRES_IMU", "STATUSTEXT"], blocking=True, timeout=5.0)
+            assert msg is not None, proc.output()
+            if msg.get_type() == "STATUSTEXT":
+                if msg.text.startswith("landed, disarmed"):
+                    break
+                continue
+            step = msg.time_usec // 1000
+            if landed_at is not None:
+                continue  # answer nothing once LAND is asked for, as the companion does
+            if step == 1100:
+                for command in ((mav.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0), (mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)):
+                    link.mav.command_long_send(1, 1, *command)
+                    assert link.recv_match(type="COMMAND_ACK", blocking=True, timeout=5.0).result == 0
+            if step == 1600:
+                link.mav.command_long_send(1, 1, mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+                landed_at = (time.monotonic(), step)
+                continue
+            link.mav.set_attitude_target_send(step, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, HOVER_THRUST)
+        wall = time.monotonic() - landed_at[0]
+        sim = step - landed_at[1]
+        link.close()
+        log = proc.output()
+    assert "flies by itself" in log and "real-time pacing" not in log, log[-2000:]
+    # the descent from 1 m at 0.5 m/s and the 0.3 s landing detection: ~2 s of sim time
+    assert sim >= 1500 and wall < sim / 1000, (sim, wall)  # faster than real time: it never paced
