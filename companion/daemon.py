@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from companion import __version__, ros2_wire, topics
 from companion.config import CompanionConfig, load_companion_config
@@ -155,8 +156,18 @@ class Companion:
         except Exception as exc:  # a frame must never take the daemon down
             result = Rejected(f"measurement failed: {exc}", frame.stamp_ns)
         self.store.put(result)
-        if isinstance(result, Rejected) and self.features_pub is not None:
-            self.features_pub.put(json.dumps({"stamp_ns": frame.stamp_ns, "rejected": result.reason}).encode())
+        if isinstance(result, Rejected):
+            self._publish_features({"stamp_ns": frame.stamp_ns, "rejected": result.reason})
+
+    def _publish_features(self, message: dict) -> None:
+        """Put ``message`` on the features topic; a session closing under the camera thread (the
+        daemon is stopping) loses the message, logged once, not the thread."""
+        if self.features_pub is None:
+            return
+        try:
+            self.features_pub.put(json.dumps(message).encode())
+        except zenoh.ZError as exc:
+            self.once("features_not_published", f"features not published: {exc}")
 
     def on_info(self, sample) -> None:
         if self.extractor is not None and self.config.camera.source == "config":
@@ -232,8 +243,7 @@ class Companion:
         if f is not None:
             if log.isEnabledFor(logging.DEBUG):
                 log_event(log, "features", logging.DEBUG, stamp_ns=f.stamp_ns, s=",".join(f"{v:.5f}" for v in f.s))
-            if self.features_pub is not None:
-                self.features_pub.put(json.dumps({"stamp_ns": f.stamp_ns, "s": f.s.tolist(), "points": f.points.tolist()}).encode())
+            self._publish_features({"stamp_ns": f.stamp_ns, "s": f.s.tolist(), "points": f.points.tolist()})
         self._answered_us, self._answer = time_us, result.command
         if result.command is not None:
             link.send_setpoint(time_us, result.command)

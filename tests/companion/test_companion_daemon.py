@@ -238,3 +238,18 @@ def test_a_zenoh_close_that_hangs_is_given_up_after_its_timeout():
     assert 0.3 <= time.monotonic() - started < 1.0
     released.set()
     assert close_within(lambda: None, 0.3) is True
+
+
+def test_features_put_on_a_session_closed_under_the_camera_thread_is_counted_not_raised():
+    """On the way out the session closes while the camera thread may still be in a callback; its
+    put must not end in a traceback from zenoh's callback handler (CI's batch logged one)."""
+    from companion.config import load_companion_config
+    from companion.daemon import Companion
+
+    companion = Companion(load_companion_config(None, environ={}))
+    session = open_session("peer", [f"tcp/127.0.0.1:{free_tcp_port()}"], [])
+    companion.features_pub = session.declare_publisher("test/features")
+    session.close()
+    companion._publish_features({"stamp_ns": 1, "rejected": "missing landmark"})
+    companion._publish_features({"stamp_ns": 2, "rejected": "missing landmark"})
+    assert companion.once.counts["features_not_published"] == 2
