@@ -69,12 +69,11 @@ class RigidBodyState:
         )
 
 
-def _implicit_quadratic_drag(c: float, beta: float) -> float:
-    """Solve ``u + beta |u| u = c`` for one axis (beta >= 0): implicit Euler of quadratic drag."""
-    if beta <= 0.0:
-        return c
-    u = (math.sqrt(1.0 + 4.0 * beta * abs(c)) - 1.0) / (2.0 * beta)
-    return math.copysign(u, c)
+def _implicit_quadratic_drag(cx: float, cy: float, cz: float, bx: float, by: float, bz: float) -> tuple[float, float, float]:
+    """Solve ``u + beta |u| u = c`` per axis (``beta`` = (bx, by, bz) >= 0): implicit Euler of quadratic drag."""
+    return (cx if bx <= 0.0 else math.copysign((math.sqrt(1.0 + 4.0 * bx * abs(cx)) - 1.0) / (2.0 * bx), cx),
+            cy if by <= 0.0 else math.copysign((math.sqrt(1.0 + 4.0 * by * abs(cy)) - 1.0) / (2.0 * by), cy),
+            cz if bz <= 0.0 else math.copysign((math.sqrt(1.0 + 4.0 * bz * abs(cz)) - 1.0) / (2.0 * bz), cz))
 
 
 def _rotation(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
@@ -107,9 +106,8 @@ def step(
     ax_, ay_, az_ = wind_m_s
     px, py, pz = vx + dt_s * r02 * a - ax_, vy + dt_s * r12 * a - ay_, vz + dt_s * (r22 * a - g) - az_
     beta = dt_s * params.d1_kg_m / m
-    ux = _implicit_quadratic_drag(r00 * px + r10 * py + r20 * pz, beta)
-    uy = _implicit_quadratic_drag(r01 * px + r11 * py + r21 * pz, beta)
-    uz = _implicit_quadratic_drag(r02 * px + r12 * py + r22 * pz, beta)
+    ux, uy, uz = _implicit_quadratic_drag(r00 * px + r10 * py + r20 * pz, r01 * px + r11 * py + r21 * pz,
+                                          r02 * px + r12 * py + r22 * pz, beta, beta, beta)
     nvx = r00 * ux + r01 * uy + r02 * uz + ax_
     nvy = r10 * ux + r11 * uy + r12 * uz + ay_
     nvz = r20 * ux + r21 * uy + r22 * uz + az_
@@ -122,9 +120,8 @@ def step(
     # w x (I w), the gyroscopic torque; then implicit rotational drag per axis
     gx, gy, gz = wy * iz * wz - wz * iy * wy, wz * ix * wx - wx * iz * wz, wx * iy * wy - wy * ix * wx
     d2 = dt_s * params.d2_kg_m2
-    nwx = _implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, d2 / ix)
-    nwy = _implicit_quadratic_drag(wy + dt_s * (ty - gy) / iy, d2 / iy)
-    nwz = _implicit_quadratic_drag(wz + dt_s * (tz - gz) / iz, d2 / iz)
+    nwx, nwy, nwz = _implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, wy + dt_s * (ty - gy) / iy, wz + dt_s * (tz - gz) / iz,
+                                             d2 / ix, d2 / iy, d2 / iz)
     quat = turned(qw, qx, qy, qz, 0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz), dt_s)
     return RigidBodyState(np.array((x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz))),
                           np.array((nvx, nvy, nvz)), np.array(quat), np.array((nwx, nwy, nwz)))
