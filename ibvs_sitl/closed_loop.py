@@ -83,8 +83,8 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
     t0_us: int | None = None
     end_us = None
     step_us, record_every = int(round(plant.step_s * 1e6)), case.timing.record_every
-    while end_us is None or plant.time_us < end_us:
-        now_us, now_s = plant.time_us, plant.time_s
+    now_us = plant.time_us
+    while end_us is None or now_us < end_us:
         if stall_start_us is not None and t0_us is not None and now_us - t0_us >= stall_start_us:
             plant.stall_camera(camera_stall[1])
             stall_start_us = None
@@ -98,6 +98,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
                 rejected = True
                 dropped += t0_us is not None
         if plant.k % control_steps == 0:  # the companion's step at the control rate; the FC holds its setpoint between
+            now_s = plant.time_s
             # an in-process FC never goes silent; its "heartbeat" every step tells its mode and armed state
             control.supervisor.on_fcu_heartbeat(now_s, plant.fc.mode == Mode.OFFBOARD, plant.fc.armed)
             imu = ImuSample(now_us, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
@@ -111,6 +112,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
                 plant.fc.on_setpoint(_setpoint(result.command), now_s)
         saturated_before = plant.saturated_steps
         plant.advance()
+        now_us = plant.time_us
         if t0_us is None:
             if plant.release_time_us is None:
                 if plant.time_s > _RELEASE_TIMEOUT_S:
@@ -119,9 +121,9 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
                 continue
             t0_us = plant.release_time_us
             end_us = t0_us + int(round(case.info.duration_s * 1e6))
-        k = (plant.time_us - t0_us) // step_us
+        k = (now_us - t0_us) // step_us
         if k % record_every == 0:
-            rec["t"].append((plant.time_us - t0_us) * 1e-6)
+            rec["t"].append((now_us - t0_us) * 1e-6)
             rec["p"].append(plant.state.position_m)
             rec["q"].append(plant.state.quat)
             rec["s"].append(control.s_star if control.view_s is None else control.view_s)
