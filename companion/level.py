@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import CAMERA_FROM_BODY
+from companion.frames import floats
 from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
 
@@ -82,34 +82,42 @@ class LevelSettings:
             raise ValueError("alpha-beta filter needs 0 < alpha <= 1 and 0 < beta < 4 - 2 alpha (stability)")
 
 
-def leveling_rotation(gravity_dir_flu: np.ndarray) -> np.ndarray:
-    """``R_t`` (3, 3): the smallest rotation with ``R_t @ y = (0, 0, -1)`` (removes roll and pitch)."""
-    y = np.asarray(gravity_dir_flu, dtype=float)
-    y = y / math.sqrt(float(y @ y))
-    target = np.array([0.0, 0.0, -1.0])
-    axis = np.array([y[1] * target[2] - y[2] * target[1], y[2] * target[0] - y[0] * target[2], y[0] * target[1] - y[1] * target[0]])
-    s = math.sqrt(float(axis @ axis))
-    c = float(y @ target)
+def _leveling_entries(gravity_dir_flu) -> tuple[float, ...]:
+    """Row-major entries of :func:`leveling_rotation`, in plain floats (3x3 numpy costs more here).
+
+    Rodrigues' formula about ``k = y x (0, 0, -1) / s`` (so ``k_z = 0``), ``s = |y x (0, 0, -1)|``,
+    ``c = -y_z``: ``R_t = I + s [k]x + (1 - c) [k]x^2``."""
+    yx, yy, yz = floats(gravity_dir_flu)
+    n = math.sqrt(yx * yx + yy * yy + yz * yz)
+    yx, yy, yz = yx / n, yy / n, yz / n
+    s = math.sqrt(yy * yy + yx * yx)
+    c = -yz
     if s < 1e-12:
         if c > 0:
-            return np.eye(3)
-        return np.diag([1.0, -1.0, -1.0])  # upside down: turn half way about x
-    k = axis / s
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
+            return (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        return (1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0)  # upside down: turn half way about x
+    kx, ky, h = -yy / s, yx / s, 1.0 - c
+    return (1.0 - h * ky * ky, h * kx * ky, s * ky,
+            h * kx * ky, 1.0 - h * kx * kx, -s * kx,
+            -s * ky, s * kx, 1.0 - h * (kx * kx + ky * ky))
 
 
-def gravity_aligned_points(points: np.ndarray, gravity_dir_flu: np.ndarray,
-                           camera_from_body: np.ndarray = CAMERA_FROM_BODY) -> np.ndarray:
-    """Normalized points (N, 2) of the real camera -> the same bearings in the level virtual camera."""
-    pts = np.asarray(points, dtype=float)
-    bearings = np.column_stack([pts, np.ones(len(pts))])
-    turn = camera_from_body @ leveling_rotation(gravity_dir_flu) @ camera_from_body.T
-    virtual = bearings @ turn.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = virtual[:, :2] / virtual[:, 2:3]
-    out[virtual[:, 2] <= 1e-9] = np.nan
-    return out
+def leveling_rotation(gravity_dir_flu: np.ndarray) -> np.ndarray:
+    """``R_t`` (3, 3): the smallest rotation with ``R_t @ y = (0, 0, -1)`` (removes roll and pitch)."""
+    return np.array(_leveling_entries(gravity_dir_flu)).reshape(3, 3)
+
+
+def gravity_aligned_points(points: np.ndarray, gravity_dir_flu: np.ndarray) -> np.ndarray:
+    """Normalized points (N, 2) of the real camera -> the same bearings in the level virtual camera
+    (NaN where a bearing points above the virtual camera's horizon). The camera axes are the body
+    FRD axes (:data:`~companion.frames.CAMERA_FROM_BODY`), so the virtual camera turns the bearings
+    by ``C R_t C^T`` with ``C = diag(1, -1, -1)``; plain floats."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _leveling_entries(gravity_dir_flu)
+    out = []
+    for x, y in np.asarray(points, dtype=float).tolist():
+        vx, vy, vz = r00 * x - r01 * y - r02, -r10 * x + r11 * y + r12, -r20 * x + r21 * y + r22
+        out.append((vx / vz, vy / vz) if vz > 1e-9 else (math.nan, math.nan))
+    return np.array(out).reshape(-1, 2)
 
 
 def level_jacobian(virtual_jacobian: np.ndarray, gravity_dir_flu: np.ndarray) -> np.ndarray:

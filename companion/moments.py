@@ -78,15 +78,17 @@ class Moments:
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise DegeneratePointSet(f"points must have shape (N, 2), got {pts.shape}")
-        if pts.shape[0] < 3:
-            raise DegeneratePointSet(f"need at least 3 points, got {pts.shape[0]}")
-        if not np.all(np.isfinite(pts)):
+        n = pts.shape[0]
+        if n < 3:
+            raise DegeneratePointSet(f"need at least 3 points, got {n}")
+        rows = pts.tolist()  # plain floats: a dozen numpy reductions over a handful of points cost more
+        xs, ys = [r[0] for r in rows], [r[1] for r in rows]
+        if not all(map(math.isfinite, xs + ys)):
             raise DegeneratePointSet("points contain NaN or inf")
-        xg, yg = pts.mean(axis=0)
-        dx = pts[:, 0] - xg
-        dy = pts[:, 1] - yg
-        dx2, dy2 = dx * dx, dy * dy
-        mu20, mu02, mu11 = float(dx2.sum()), float(dy2.sum()), float((dx * dy).sum())
+        xg, yg = sum(xs) / n, sum(ys) / n
+        dx, dy = [x - xg for x in xs], [y - yg for y in ys]
+        dx2, dy2 = [v * v for v in dx], [v * v for v in dy]
+        mu20, mu02, mu11 = sum(dx2), sum(dy2), sum(a * b for a, b in zip(dx, dy))
         a = mu20 + mu02
         scale = a * a
         if a <= 1e-300 or mu20 * mu02 - mu11 * mu11 <= _REL_EPS * scale:
@@ -96,16 +98,16 @@ class Moments:
                 "point set is isotropic (e.g. a square): its orientation alpha is undefined"
             )
         return cls(
-            n=pts.shape[0],
-            xg=float(xg),
-            yg=float(yg),
+            n=n,
+            xg=xg,
+            yg=yg,
             mu20=mu20,
             mu02=mu02,
             mu11=mu11,
-            mu30=float((dx2 * dx).sum()),
-            mu03=float((dy2 * dy).sum()),
-            mu21=float((dx2 * dy).sum()),
-            mu12=float((dx * dy2).sum()),
+            mu30=sum(a2 * a for a2, a in zip(dx2, dx)),
+            mu03=sum(b2 * b for b2, b in zip(dy2, dy)),
+            mu21=sum(a2 * b for a2, b in zip(dx2, dy)),
+            mu12=sum(a * b2 for a, b2 in zip(dx, dy2)),
         )
 
 

@@ -159,3 +159,19 @@ def test_the_bounded_spring_asks_eq_56_for_no_more_than_the_tilt_limit():
                                       np.zeros(3), gains).torque_nm[1] for t in tilts]  # gravity in a pitched body
     crossings = tilts[1:][np.diff(np.asarray(torques) > 0)]
     assert len(crossings) == 1 and abs(crossings[0]) == pytest.approx(0.5, abs=0.01)
+
+
+def test_gravity_aligned_points_equal_the_matrix_form():
+    """The plain-float bearings against ``C R_t C^T`` applied with numpy, tilted up to 0.6 rad; a
+    bearing above the virtual horizon is NaN."""
+    from companion.frames import CAMERA_FROM_BODY
+
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        y = gravity_direction(quat_from_euler(*rng.uniform(-0.6, 0.6, 2), rng.uniform(-3, 3)))
+        pts = rng.uniform(-0.8, 0.8, (6, 2))
+        turn = CAMERA_FROM_BODY @ leveling_rotation(y) @ CAMERA_FROM_BODY.T
+        virtual = np.column_stack([pts, np.ones(len(pts))]) @ turn.T
+        np.testing.assert_allclose(gravity_aligned_points(pts, y), virtual[:, :2] / virtual[:, 2:3], rtol=1e-12, atol=1e-14)
+    upside_down = gravity_aligned_points(np.array([[0.1, 0.2]]), np.array([0.0, 0.0, 1.0]))
+    assert np.isnan(upside_down).all()

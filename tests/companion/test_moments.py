@@ -105,3 +105,20 @@ def test_alpha_wrap_is_modulo_pi_into_half_open_interval():
     assert wrap_alpha(0.5 * math.pi) == pytest.approx(0.5 * math.pi)
     assert wrap_alpha(-0.5 * math.pi) == pytest.approx(0.5 * math.pi)
     assert wrap_alpha(0.75 * math.pi) == pytest.approx(-0.25 * math.pi)
+
+
+def test_moments_in_plain_floats_equal_the_numpy_reductions():
+    """from_points sums in plain floats (a handful of points); the numpy form is the reference."""
+    from companion.moments import Moments
+
+    rng = np.random.default_rng(3)
+    for n in (3, 4, 5, 8, 17, 60):
+        pts = rng.normal(0.0, 0.2, (n, 2))
+        m = Moments.from_points(pts)
+        d = pts - pts.mean(axis=0)
+        dx, dy = d[:, 0], d[:, 1]
+        reference = [*pts.mean(axis=0), (dx * dx).sum(), (dy * dy).sum(), (dx * dy).sum(),
+                     (dx ** 3).sum(), (dy ** 3).sum(), (dx * dx * dy).sum(), (dx * dy * dy).sum()]
+        got = [m.xg, m.yg, m.mu20, m.mu02, m.mu11, m.mu30, m.mu03, m.mu21, m.mu12]
+        np.testing.assert_allclose(got, reference, rtol=1e-12, atol=1e-15)
+        assert m.n == n
