@@ -170,7 +170,8 @@ _Q_FLU_FRD = np.array([0.0, 1.0, 0.0, 0.0])  # 180 deg about x
 
 def flu_to_frd(v: np.ndarray) -> np.ndarray:
     """Body vector FLU -> FRD (the same map both ways)."""
-    return np.array([v[0], -v[1], -v[2]], dtype=float)
+    x, y, z = floats(v)
+    return np.array([x, -y, -z])
 
 
 frd_to_flu = flu_to_frd
@@ -178,7 +179,8 @@ frd_to_flu = flu_to_frd
 
 def enu_to_ned(v: np.ndarray) -> np.ndarray:
     """World vector ENU (x east, y north, z up) -> NED."""
-    return np.array([v[1], v[0], -v[2]], dtype=float)
+    x, y, z = floats(v)
+    return np.array([y, x, -z])
 
 
 ned_to_enu = enu_to_ned
