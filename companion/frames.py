@@ -108,9 +108,12 @@ def quat_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.nda
     return quat_multiply(qz, quat_multiply(qy, qx))
 
 
-def floats(v) -> list[float]:
+def floats(v) -> list[float] | tuple[float, ...]:
     """The entries of a small vector (numpy array or sequence) as plain floats: the hot 1 kHz paths
-    do their 3- and 4-vector arithmetic on these, which costs less than numpy at that size."""
+    do their 3- and 4-vector arithmetic on these, which costs less than numpy at that size. A tuple
+    is taken to hold plain numbers already and is returned as it is."""
+    if type(v) is tuple:
+        return v
     return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
 
 

@@ -131,7 +131,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
             rec["torque"].append(plant.last_torque_nm)
             rec["sat"].append(plant.saturated_steps > saturated_before)
         done += 1
-        x, y, z = plant.state.position_m.tolist()
+        x, y, z = plant.state_floats[0:3]
         if not (abs(x) <= 1e3 and abs(y) <= 1e3 and abs(z) <= 1e3):  # NaN fails every comparison
             diverged = True
             break

@@ -16,7 +16,7 @@ import dataclasses
 import numpy as np
 
 from companion.image_wire import Frame
-from companion.frames import gravity_direction
+from companion.frames import floats, gravity_direction
 from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_controller import DESCENDING_MODES, FlightController, Mode
@@ -24,7 +24,7 @@ from sitl_plant.ground import ground_contact
 from sitl_plant.imu import Imu
 from sitl_plant.mixer import Mixer, RotorLimits
 from sitl_plant.render import Renderer
-from sitl_plant.rigid_body import RigidBodyState, specific_force, step
+from sitl_plant.rigid_body import RigidBodyState, specific_force_floats, step_floats
 from sitl_plant.wind import Wind
 
 __all__ = ["Plant"]
@@ -78,10 +78,28 @@ class Plant:
         self.imu_sample = self.imu.sample(self.state.omega_rad_s, self._rest_specific_force())
 
     @property
+    def state(self) -> RigidBodyState:
+        """The vehicle's true state (frames of :class:`RigidBodyState`), made from
+        :attr:`state_floats` when first asked for in a step."""
+        if self._state is None:
+            self._state = RigidBodyState.from_floats(self._floats)
+        return self._state
+
+    @state.setter
+    def state(self, value: RigidBodyState) -> None:
+        self._state, self._floats = value, value.floats()
+
+    @property
+    def state_floats(self) -> tuple[float, ...]:
+        """The true state as 13 plain floats (:meth:`RigidBodyState.floats`), which the step runs on."""
+        return self._floats
+
+    @property
     def reported_quat(self) -> np.ndarray:
         """The attitude the flight controller reports (FLU -> ENU): the truth turned by the
         ``[sensing]`` attitude bias and noise."""
-        return self.attitude_error.reported(self.state.quat)
+        quat = self._state.quat if self._state is not None else np.array(self._floats[6:10])
+        return self.attitude_error.reported(quat)
 
     @property
     def time_s(self) -> float:
@@ -138,7 +156,8 @@ class Plant:
 
     def advance(self) -> None:
         """Run the FC on this step's IMU sample, integrate one step, sample the IMU again."""
-        thrust, torque = self.fc.update(self.time_s, self.state.quat, self.imu_sample.gyro_rad_s, self.state.velocity_m_s, self.step_s)
+        s = self._floats
+        thrust, torque = self.fc.update(self.time_s, s[6:10], self.imu_sample.gyro_rad_s, s[3:6], self.step_s)
         self.commanded_thrust_n, self.commanded_torque_nm = thrust, torque
         if self.held and self.fc.armed and self.fc.mode == Mode.OFFBOARD:
             self._release()
@@ -172,13 +191,17 @@ class Plant:
         self.saturated_steps += saturated
         self.last_saturated = bool(saturated)
         self.last_thrust_n, self.last_torque_nm = thrust, torque
-        before = self.state
-        after = step(before, self.config.vehicle, thrust, torque, dt, self.wind.advance())
-        after, contact = ground_contact(after, self.config.ground.gear_height_m, self.on_ground)
-        if contact.touchdown_speed_m_s is not None:
-            self.touchdown_speeds_m_s.append(contact.touchdown_speed_m_s)
-            self.fc.events.append(f"touchdown at {contact.touchdown_speed_m_s:.2f} m/s")
-        self.on_ground = contact.on_ground
+        before = self._floats
+        after = step_floats(before, self.config.vehicle, thrust, floats(torque), dt, self.wind.advance())
+        gear = self.config.ground.gear_height_m
+        state = None
+        if not after[2] > gear:  # on or below the gear height (or NaN): the ground takes over
+            state, contact = ground_contact(RigidBodyState.from_floats(after), gear, self.on_ground)
+            after = state.floats()
+            if contact.touchdown_speed_m_s is not None:
+                self.touchdown_speeds_m_s.append(contact.touchdown_speed_m_s)
+                self.fc.events.append(f"touchdown at {contact.touchdown_speed_m_s:.2f} m/s")
+        self.on_ground = state is not None
         self.k += 1
         self.attitude_error.advance()
         if self.on_ground:
@@ -187,5 +210,5 @@ class Plant:
                 self.fc.disarm("landed, disarmed")
         else:
             self._ground_since_s = None
-        self.state = after
-        self.imu_sample = self.imu.sample(after.omega_rad_s, specific_force(before, after, self.config.vehicle, dt))
+        self._floats, self._state = after, state
+        self.imu_sample = self.imu.sample(after[10:13], specific_force_floats(before, after, self.config.vehicle.gravity_m_s2, dt))

@@ -30,7 +30,7 @@ import numpy as np
 
 from companion.frames import floats, turned
 
-__all__ = ["RigidBodyParams", "RigidBodyState", "step", "specific_force", "energy"]
+__all__ = ["RigidBodyParams", "RigidBodyState", "step", "step_floats", "specific_force", "specific_force_floats", "energy"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,15 @@ class RigidBodyState:
     velocity_m_s: np.ndarray
     quat: np.ndarray
     omega_rad_s: np.ndarray
+
+    def floats(self) -> tuple[float, ...]:
+        """The 13 entries as plain floats: position, velocity, quat, omega (the fields' frames)."""
+        return (*self.position_m.tolist(), *self.velocity_m_s.tolist(), *self.quat.tolist(), *self.omega_rad_s.tolist())
+
+    @classmethod
+    def from_floats(cls, s: tuple[float, ...]) -> "RigidBodyState":
+        """The state of 13 floats as :meth:`floats` orders them."""
+        return cls(np.array(s[0:3]), np.array(s[3:6]), np.array(s[6:10]), np.array(s[10:13]))
 
     @classmethod
     def at_rest(cls, position_m, quat=(1.0, 0.0, 0.0, 0.0)) -> "RigidBodyState":
@@ -93,13 +102,25 @@ def step(
     wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> RigidBodyState:
     """Advance ``state`` by ``dt_s`` under constant thrust (N) and torque (N m, FLU), in air moving
-    at ``wind_m_s`` (world, m/s). Plain-float arithmetic throughout (numpy on 3-vectors costs more
-    than the arithmetic); ``tests/sitl_plant/test_rigid_body.py`` checks it against a numpy
+    at ``wind_m_s`` (world, m/s): :func:`step_floats` on the state's floats."""
+    return RigidBodyState.from_floats(step_floats(state.floats(), params, thrust_n, floats(torque_nm), dt_s, wind_m_s))
+
+
+def step_floats(
+    s: tuple[float, ...],
+    params: RigidBodyParams,
+    thrust_n: float,
+    torque_nm,
+    dt_s: float,
+    wind_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> tuple[float, ...]:
+    """:func:`step` on the 13 floats of :meth:`RigidBodyState.floats` (torque: 3 floats, N m FLU).
+    Plain-float arithmetic throughout, as the plant steps it at 1 kHz (numpy on 3-vectors costs
+    more than the arithmetic); ``tests/sitl_plant/test_rigid_body.py`` checks it against a numpy
     reference of the same scheme."""
-    qw, qx, qy, qz = state.quat.tolist()
+    x, y, z, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(qw, qx, qy, qz)
     m, g = params.mass_kg, params.gravity_m_s2
-    vx, vy, vz = state.velocity_m_s.tolist()
     a = thrust_n / m
     # predicted velocity relative to the air, into the body frame, implicit drag there, back to
     # the world and the ground
@@ -111,30 +132,32 @@ def step(
     nvx = r00 * ux + r01 * uy + r02 * uz + ax_
     nvy = r10 * ux + r11 * uy + r12 * uz + ay_
     nvz = r20 * ux + r21 * uy + r22 * uz + az_
-    x, y, z = state.position_m.tolist()
     h = 0.5 * dt_s
 
-    wx, wy, wz = state.omega_rad_s.tolist()
     ix, iy, iz = params.inertia_kg_m2
-    tx, ty, tz = floats(torque_nm)
+    tx, ty, tz = torque_nm
     # w x (I w), the gyroscopic torque; then implicit rotational drag per axis
     gx, gy, gz = wy * iz * wz - wz * iy * wy, wz * ix * wx - wx * iz * wz, wx * iy * wy - wy * ix * wx
     d2 = dt_s * params.d2_kg_m2
     nwx, nwy, nwz = _implicit_quadratic_drag(wx + dt_s * (tx - gx) / ix, wy + dt_s * (ty - gy) / iy, wz + dt_s * (tz - gz) / iz,
                                              d2 / ix, d2 / iy, d2 / iz)
-    quat = turned(qw, qx, qy, qz, 0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz), dt_s)
-    return RigidBodyState(np.array((x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz))),
-                          np.array((nvx, nvy, nvz)), np.array(quat), np.array((nwx, nwy, nwz)))
+    return (x + h * (vx + nvx), y + h * (vy + nvy), z + h * (vz + nvz), nvx, nvy, nvz,
+            *turned(qw, qx, qy, qz, 0.5 * (wx + nwx), 0.5 * (wy + nwy), 0.5 * (wz + nwz), dt_s), nwx, nwy, nwz)
 
 
 def specific_force(
     before: RigidBodyState, after: RigidBodyState, params: RigidBodyParams, dt_s: float
 ) -> np.ndarray:
     """Accelerometer specific force (m/s^2, body FLU of ``after``) over one step: R^T (a - g)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(*after.quat.tolist())
-    (bx, by, bz), (vx, vy, vz) = before.velocity_m_s.tolist(), after.velocity_m_s.tolist()
-    ax, ay, az = (vx - bx) / dt_s, (vy - by) / dt_s, (vz - bz) / dt_s + params.gravity_m_s2
-    return np.array((r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az))
+    return np.array(specific_force_floats(before.floats(), after.floats(), params.gravity_m_s2, dt_s))
+
+
+def specific_force_floats(before: tuple[float, ...], after: tuple[float, ...], gravity_m_s2: float,
+                          dt_s: float) -> tuple[float, float, float]:
+    """:func:`specific_force` on the 13 floats of two states."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(*after[6:10])
+    ax, ay, az = (after[3] - before[3]) / dt_s, (after[4] - before[4]) / dt_s, (after[5] - before[5]) / dt_s + gravity_m_s2
+    return r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az
 
 
 def energy(state: RigidBodyState, params: RigidBodyParams) -> float:

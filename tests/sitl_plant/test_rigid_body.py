@@ -214,3 +214,31 @@ def test_the_plain_float_mixer_equals_its_numpy_reference():
         reference = np.linalg.inv(mixer.allocation.T) @ np.array([thrust, *torque])
         assert saturated == bool(reference.min() < 0.0 or reference.max() > 6.0)
         np.testing.assert_allclose(rotors, np.clip(reference, 0.0, 6.0), rtol=0, atol=1e-12)
+
+
+def test_the_plant_stepping_on_floats_equals_the_state_functions_composed():
+    """Plant._integrate runs step_floats / specific_force_floats on 13 floats and makes a
+    RigidBodyState only when asked; the same flight through step(), ground_contact() and
+    specific_force() on states, lift-off and touchdown included, must match it exactly."""
+    from sitl_plant.config import PlantConfig
+    from sitl_plant.ground import ground_contact
+    from sitl_plant.plant import Plant
+
+    plant = Plant(PlantConfig())
+    params, gear, dt = plant.config.vehicle, plant.config.ground.gear_height_m, plant.step_s
+    state, on_ground, imu = plant.state, plant.on_ground, Imu(plant.config.imu, seed=plant.config.seed)
+    rng = np.random.default_rng(7)
+    for k in range(1500):  # 0.4 s of lift (rolling a little), then a fall onto the gear
+        thrust = 14.0 if k < 400 else 0.0
+        torque = rng.normal(0.0, 0.002, 3)
+        plant.advance_external(thrust, torque)
+        after = step(state, params, thrust, torque, dt)
+        after, contact = ground_contact(after, gear, on_ground)
+        sample = imu.sample(after.omega_rad_s, specific_force(state, after, params, dt))
+        state, on_ground = after, contact.on_ground
+        for a, b in zip(plant.state_floats, state.floats()):
+            assert a == b
+        np.testing.assert_array_equal(plant.imu_sample.accel_m_s2, sample.accel_m_s2)
+        assert plant.on_ground == on_ground
+    assert len(plant.touchdown_speeds_m_s) == 1 and plant.touchdown_speeds_m_s[0] > 0.3
+    np.testing.assert_array_equal(plant.state.position_m, state.position_m)
