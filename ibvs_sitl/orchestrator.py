@@ -12,7 +12,8 @@ at the case's start until the companion has it armed in OFFBOARD. The run
 stops at the case's duration after that. The run folder gets both configs and
 logs, ``companion.tlog`` (the companion's MAVLink link, both directions),
 ``telemetry.npz`` (every control step: truth, commanded and realised thrust
-and torque, saturation, the setpoint; the features held), ``bag/`` (a ROS 2
+and torque, saturation, the setpoint; the features held; ``release_time_s``, the release in the
+plant's clock), ``bag/`` (a ROS 2
 bag in MCAP storage, :mod:`ibvs_sitl.mcap_log`), ``summary.json`` and
 ``figure.png``. Every process it started is ended on
 success, failure and Ctrl-C, and a child that dies is reported with its exit
@@ -248,7 +249,7 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode)
     summary["failsafe_events"] = extra["failsafe_events"]
     steps = extra["steps"]
-    write_run_folder(case, run, summary, folder, {name: steps[name] for name in _STEP_EXTRAS})
+    write_run_folder(case, run, summary, folder, {**{name: steps[name] for name in _STEP_EXTRAS}, "release_time_s": np.array(t0)})
     shutil.rmtree(folder / "bag", ignore_errors=True)
     cam = case.camera
     write_bag(folder / "bag", steps, extra["features"], obs.images(t0, t0 + duration_s),

@@ -102,3 +102,20 @@ def test_the_bag_opens_with_the_mcap_reader_and_decodes_as_ros2(watched_run):
     assert len(features.data) == 4 and features.layout.dim[0].label == "x_n,y_n,a_n,alpha"
     _, info = first["/camera/camera_info"]
     assert (info.width, info.height) == (320, 240) and info.k[0] == 133.0
+
+
+def test_torque_fidelity_of_the_emulated_rate_loop_is_exact(watched_run, tmp_path):
+    """The tool that measures PX4's rate loop, on a run where the answer is known: the plant's own
+    rate loop applies tau = k (rate_sp - gyro) with the companion's k, so applied = commanded at
+    lag 0 (float32 setpoints on the wire aside)."""
+    _, folder, _, _ = watched_run
+    assert float(np.load(folder / "telemetry.npz")["release_time_s"]) > 0
+    plot = tmp_path / "torque.png"
+    out = subprocess.run([sys.executable, "-m", "ibvs_sitl.torque_fidelity", str(folder), "--after", "1", "--plot", str(plot)],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    rows = [line.split("|")[1:-1] for line in out.splitlines()[2:]]
+    assert [r[0].strip() for r in rows] == ["roll", "pitch", "yaw"], out
+    for axis, ratio, lag_ms, correlation, samples in rows:
+        assert abs(float(ratio) - 1.0) < 0.005 and float(lag_ms) == 0 and float(correlation) > 0.999, out
+        assert int(samples) > 2500, out
+    assert plot.stat().st_size > 10_000
