@@ -6,6 +6,8 @@ import socket
 import subprocess
 import sys
 
+import numpy as np
+
 from companion.config import CompanionConfig
 from ibvs_sitl.px4_sitl import PX4_AIRFRAME, PX4_MODEL, companion_for_px4, free_px4_instance, px4_binary, px4_command, simulator_port
 
@@ -47,6 +49,40 @@ def test_a_taken_simulator_port_moves_to_the_next_instance():
 def test_the_companion_listens_where_px4_sends_and_is_out_of_lockstep():
     c = companion_for_px4(CompanionConfig(), 2)
     assert c.mavlink.url == "udpin:127.0.0.1:14542" and c.mavlink.autopilot == "px4" and not c.clock.lockstep
+
+
+def _airframe_params() -> dict[str, float]:
+    params = {}
+    for line in PX4_AIRFRAME.read_text().splitlines():
+        parts = line.split()
+        if parts[:2] == ["param", "set-default"]:
+            params[parts[2]] = float(parts[3])
+    return params
+
+
+def test_the_airframe_gives_px4_the_rate_gains_docs_px4_md_states():
+    """The N m per rad/s of rate error PX4's rate loop applies with the shipped airframe (P only):
+    MC_*RATE_P times what a normalized torque of 1 is in N m after PX4's control allocation, as
+    src/lib/control_allocation/control_allocation/ControlAllocationPseudoInverse.cpp scales it
+    (normalize_rpy): the mix is the pseudo-inverse of the rotors' effectiveness, its roll and pitch
+    columns divided by sqrt(|col|^2 / (nonzero / 2)) (the larger of the two), yaw by its column's
+    max. Roll and pitch: 1 is 2 x 0.707 x 6 N x 0.30 m = 2.546 N m, so 0.0417 x 2.546 = 0.106
+    (measured through real PX4: 0.103); yaw: 4 x 6 N x 0.0158 m = 0.379 N m, 0.791 x 0.379 = 0.300
+    before PX4's 2 Hz low-pass on the yaw torque (MC_YAW_TQ_CUTOFF, left at its default)."""
+    p = _airframe_params()
+    rotors = [(p[f"CA_ROTOR{i}_PX"], p[f"CA_ROTOR{i}_PY"], p[f"CA_ROTOR{i}_CT"], p[f"CA_ROTOR{i}_KM"]) for i in range(int(p["CA_ROTOR_COUNT"]))]
+    # effectiveness rows roll, pitch, yaw (FRD, thrust along -z) per unit motor command
+    effectiveness = np.array([[-ct * py for px, py, ct, km in rotors], [ct * px for px, py, ct, km in rotors],
+                              [-ct * km for px, py, ct, km in rotors]])
+    mix = np.linalg.pinv(effectiveness)
+    nonzero = [(np.abs(mix[:, j]) > 1e-3).sum() for j in (0, 1)]
+    scale_rp = max(np.sqrt((mix[:, j] ** 2).sum() / (nonzero[j] / 2)) for j in (0, 1))
+    scale = np.array([scale_rp, scale_rp, mix[:, 2].max()])
+    torque_per_unit = np.abs(effectiveness @ (mix / scale)).diagonal()  # N m per normalized torque
+    np.testing.assert_allclose(torque_per_unit, [2.546, 2.546, 0.379], rtol=0.002)
+    gains = torque_per_unit * [p["MC_ROLLRATE_P"], p["MC_PITCHRATE_P"], p["MC_YAWRATE_P"]]
+    np.testing.assert_allclose(gains, [0.106, 0.106, 0.300], rtol=0.005)
+    assert p["MC_ROLLRATE_I"] == p["MC_ROLLRATE_D"] == p["MC_YAWRATE_I"] == 0.0  # P only: a constant gain
 
 
 def test_the_cli_refuses_a_folder_that_is_no_px4_build(tmp_path):
