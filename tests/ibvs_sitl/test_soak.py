@@ -12,18 +12,27 @@ from ibvs_sitl.soak import flat, sample_process
 
 
 def test_sample_process_reads_memory_descriptors_threads_and_cpu_of_a_live_process():
-    before = sample_process(os.getpid())
+    """One file and one thread more between two samples. Earlier tests of the session may leave
+    background threads (Zenoh's runtime, say) that open or close a descriptor of their own at any
+    moment, so the exact +1 / +1 is asked of the first of five tries it holds in."""
+    start = sample_process(os.getpid())
     ballast = bytearray(50_000_000)  # 50 MB touched: resident
     ballast[::4096] = b"\x01" * len(ballast[::4096])
-    stop = threading.Event()
-    worker = threading.Thread(target=stop.wait)
-    worker.start()
-    with open(os.devnull) as _:
-        after = sample_process(os.getpid())
-    stop.set()
-    worker.join()
-    assert after.rss_mb - before.rss_mb > 45
-    assert after.fds == before.fds + 1 and after.threads == before.threads + 1
+    deltas = []
+    for _ in range(5):
+        before = sample_process(os.getpid())
+        stop = threading.Event()
+        worker = threading.Thread(target=stop.wait)
+        worker.start()
+        with open(os.devnull) as _:
+            after = sample_process(os.getpid())
+        stop.set()
+        worker.join()
+        deltas.append((after.fds - before.fds, after.threads - before.threads))
+        if deltas[-1] == (1, 1):
+            break
+    assert deltas[-1] == (1, 1), deltas
+    assert after.rss_mb - start.rss_mb > 45
     assert after.cpu_s >= before.cpu_s > 0
     del ballast
 
