@@ -10,9 +10,9 @@ markdown tables; ``ibvs-sitl batch`` puts them into ``docs/reproduction.md``
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
-import sys
 from concurrent.futures import ProcessPoolExecutor
 
 from ibvs_sitl.case import Case, load_case, with_control_rate
@@ -131,5 +131,6 @@ def level_tables(control_rate_hz: float | None = None) -> tuple[str, str, str]:
 
 
 if __name__ == "__main__":
-    rate = float(sys.argv[sys.argv.index("--control-rate") + 1]) if "--control-rate" in sys.argv else None
-    print("\n\n".join(level_tables(rate)))
+    parser = argparse.ArgumentParser(prog="python -m ibvs_sitl.level_report", description="The level-mode tables, in markdown.")
+    parser.add_argument("--control-rate", type=float, metavar="HZ", help="every run's setpoint rate (default: each case's)")
+    print("\n\n".join(level_tables(parser.parse_args().control_rate)))

@@ -53,13 +53,16 @@ class Mixer:
         tx, ty, tz = floats(torque_nm)
         return [a * thrust_n + b * tx + c * ty + d * tz for a, b, c, d in self._inverse_rows]
 
+    def _within(self, demanded: list[float]) -> bool:
+        """Every rotor thrust inside the limits (a NaN is not)."""
+        return self.limits.min_n <= min(demanded) and max(demanded) <= self.limits.max_n
+
     def rotor_thrusts(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
         """Clamped rotor thrusts (4,) in N and whether any rotor saturated."""
         demanded = self._demanded(thrust_n, torque_nm)
-        lo, hi = self.limits.min_n, self.limits.max_n
-        if lo <= min(demanded) and max(demanded) <= hi:
+        if self._within(demanded):
             return np.array(demanded), False
-        return np.clip(demanded, lo, hi), True
+        return np.clip(demanded, self.limits.min_n, self.limits.max_n), True
 
     def wrench(self, rotor_thrusts_n: np.ndarray) -> tuple[float, np.ndarray]:
         """Collective thrust (N) and torque (N m, FLU) of the given rotor thrusts."""
@@ -71,8 +74,7 @@ class Mixer:
         limits that is the demand itself (``torque_nm`` returned as given: callers do not modify it),
         without the round trip's rounding."""
         demanded = self._demanded(thrust_n, torque_nm)
-        lo, hi = self.limits.min_n, self.limits.max_n
-        if lo <= min(demanded) and max(demanded) <= hi:
+        if self._within(demanded):
             return float(thrust_n), torque_nm, False
-        thrust, torque = self.wrench(np.clip(demanded, lo, hi))
+        thrust, torque = self.wrench(np.clip(demanded, self.limits.min_n, self.limits.max_n))
         return thrust, torque, True
