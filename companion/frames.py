@@ -167,8 +167,6 @@ def gravity_direction(q: np.ndarray) -> np.ndarray:
     return np.array([2 * (w * y - x * z), -2 * (y * z + w * x), 2 * (x * x + y * y) - 1])
 
 _S = 1.0 / math.sqrt(2.0)
-_Q_NED_ENU = np.array([0.0, _S, _S, 0.0])  # 180 deg about (1, 1, 0)/sqrt(2)
-_Q_FLU_FRD = np.array([0.0, 1.0, 0.0, 0.0])  # 180 deg about x
 
 
 def flu_to_frd(v: np.ndarray) -> np.ndarray:
@@ -190,15 +188,19 @@ ned_to_enu = enu_to_ned
 
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
-    """Attitude FLU->ENU as the MAVLink attitude FRD->NED (w, x, y, z), w >= 0."""
-    q = quat_multiply(_Q_NED_ENU, quat_multiply(np.asarray(q_enu_flu, dtype=float), _Q_FLU_FRD))
-    return -q if q[0] < 0 else q
+    """Attitude FLU->ENU as the MAVLink attitude FRD->NED (w, x, y, z), w >= 0:
+    ``q_NED_ENU * q * q_FLU_FRD`` (180 deg about (1, 1, 0)/sqrt(2), and about x), multiplied out on plain floats (two numpy quaternion products
+    cost ~6 us; the plant and the companion convert an attitude every step)."""
+    w, x, y, z = floats(q_enu_flu)
+    # q * (0, 1, 0, 0) = (-x, w, z, -y); then (0, s, s, 0) * that
+    qw, qx, qy, qz = -_S * (w + z), -_S * (x + y), _S * (y - x), _S * (z - w)
+    return np.array([-qw, -qx, -qy, -qz] if qw < 0 else [qw, qx, qy, qz])
 
 
 def quat_ned_frd_to_enu_flu(q_ned_frd: np.ndarray) -> np.ndarray:
-    """MAVLink attitude FRD->NED as FLU->ENU (w, x, y, z), w >= 0."""
-    q = quat_multiply(_Q_NED_ENU, quat_multiply(np.asarray(q_ned_frd, dtype=float), _Q_FLU_FRD))
-    return -q if q[0] < 0 else q
+    """MAVLink attitude FRD->NED as FLU->ENU (w, x, y, z), w >= 0. Both 180 deg turns are their own
+    inverses (up to the quaternion's sign), so this is the same map as :func:`quat_enu_flu_to_ned_frd`."""
+    return quat_enu_flu_to_ned_frd(q_ned_frd)
 
 
 def euler_ned_frd(q_ned_frd: np.ndarray) -> tuple[float, float, float]:
