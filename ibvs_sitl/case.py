@@ -26,7 +26,8 @@ from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
 from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
 
-__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate"]
+__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "for_output",
+           "RATES_CONTROL_RATE_HZ"]
 
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "controller", "level", "timing")
 
@@ -54,11 +55,14 @@ class CaseInfo:
 class Timing:
     """Physics period (s, whole ms: the plant's step and its flight controller's rate loop), the
     companion's setpoint rate (Hz; 0: every physics step, the paper's 1 kHz; else a whole divisor of
-    the physics rate: the plant streams HIGHRES_IMU at it and lockstep exchanges at it), telemetry
-    decimation (steps)."""
+    the physics rate: the plant streams HIGHRES_IMU at it and lockstep exchanges at it; None, the
+    default: the output mode's own rate, see :func:`for_output`), telemetry decimation (steps).
+
+    A rate left at None reads as every physics step until :func:`for_output` settles it; the
+    closed loops (:func:`ibvs_sitl.closed_loop.simulate`, ``ibvs-sitl run``) settle it first."""
 
     control_period_s: float = 0.001
-    control_rate_hz: float = 0.0
+    control_rate_hz: float | None = None
     record_every: int = 10
 
     def __post_init__(self) -> None:
@@ -74,6 +78,11 @@ class Timing:
         if not self.control_rate_hz:
             return 1
         return max(1, round(1.0 / (self.control_rate_hz * self.control_period_s)))
+
+    @property
+    def setpoint_rate_hz(self) -> float:
+        """Setpoints per second (Hz) as :attr:`control_steps` gives them."""
+        return 1.0 / (self.control_steps * self.control_period_s)
 
 
 @dataclass(frozen=True)
@@ -149,6 +158,20 @@ def case_from_dict(data: dict, source: str = "") -> Case:
 def load_case(path: str | Path) -> Case:
     """Load and validate a case file (following ``[case] base``)."""
     return case_from_dict(load_toml_with_base(path, "case"), str(path))
+
+
+RATES_CONTROL_RATE_HZ = 250.0
+
+
+def for_output(case: Case, output_mode: str) -> Case:
+    """``case`` with its control rate settled for ``output_mode`` if the case names none: body rates
+    at 250 Hz, the fastest a real flight controller takes offboard over MAVLink (ArduCopter streams
+    at most 250 Hz at its default loop rate, PX4 less), its rate loop and the physics still at 1 kHz;
+    torque at every physics step, the paper's 1 kHz (a torque held for 4 ms makes the damping
+    ``gamma dt / I`` = 5 and the attitude loop unstable)."""
+    if case.timing.control_rate_hz is not None:
+        return case
+    return with_control_rate(case, RATES_CONTROL_RATE_HZ if output_mode == "rates" else 0.0)
 
 
 def with_control_rate(case: Case, control_rate_hz: float) -> Case:

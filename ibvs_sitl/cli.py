@@ -39,7 +39,7 @@ from pathlib import Path
 from companion import __version__
 from companion.mavlink_url import check_url
 from companion.tomlconfig import ConfigError
-from ibvs_sitl.case import load_case, with_control_rate
+from ibvs_sitl.case import for_output, load_case, with_control_rate
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
 from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
@@ -69,6 +69,7 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
     case = load_case(case_path)
     if control_rate_hz is not None:
         case = with_control_rate(case, control_rate_hz)
+    case = for_output(case, "rates")
     if duration is not None:
         case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
     bar = Progress(case.info.name, case.info.duration_s, show)
@@ -80,7 +81,8 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
     run = simulate(case, progress)
     bar.update(case.info.duration_s)
     bar.close()
-    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process", case.controller_mode)
+    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process", case.controller_mode,
+                        case.timing.setpoint_rate_hz)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     return summary, write_run_folder(case, run, summary, out_root / f"{case.info.name}-in-process-{stamp}")
 
@@ -104,8 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
     run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
     run.add_argument("--control-rate", type=float, metavar="HZ",
-                     help="the companion's setpoint rate (e.g. 250; physics and the FC's rate loop stay at 1 kHz; "
-                          "default: the case's, 1 kHz)")
+                     help="the companion's setpoint rate (physics and the FC's rate loop stay at 1 kHz; default: the "
+                          "case's, or 250 for body rates and 1000 for torque; 1000: the paper's 1 kHz)")
     run.add_argument("--cpu", type=int, metavar="N",
                      help="the CPU both lockstep processes run on (default: the last usable one; -1: no placement)")
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")

@@ -2,7 +2,8 @@
 
 The same objects the two processes run, in one loop at the case's physics
 period (1 ms), the companion stepped at its control rate (``[timing]
-control_rate_hz``, every step by default):
+control_rate_hz``; by default 250 Hz for body rates, every step for torque,
+:func:`ibvs_sitl.case.for_output`):
 
 * the plant (:class:`sitl_plant.plant.Plant`): rigid body, mixer, IMU, ground,
   and its emulated flight controller with the offboard rules and the rate loop;
@@ -32,7 +33,7 @@ from companion.control_step import ControlStep, ImuSample
 from companion.frames import frd_to_flu
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.vision import PointMeasurement
-from ibvs_sitl.case import Case
+from ibvs_sitl.case import Case, for_output
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.trajectory import Trajectory
 from sitl_plant.flight_controller import Mode, RateSetpoint, TorqueSetpoint
@@ -68,6 +69,7 @@ def simulate(case: Case, progress: Callable[[float], None] | None = None, output
 
     ``camera_stall = (start, length)`` (s, the start after the release): no frames for that long, as
     the plant's ``SIM_CAM_STALL_S`` does; ``companion``: its config instead of the case's."""
+    case = for_output(case, output_mode)
     plant = Plant(plant_config_for(case))
     control = ControlStep(companion or companion_config_for(case, output_mode=output_mode))
     stall_start_us = None if camera_stall is None else int(round(camera_stall[0] * 1e6))

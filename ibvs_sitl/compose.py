@@ -21,7 +21,7 @@ from pathlib import Path
 
 from companion.health import StatusFile
 from companion.zenoh_session import open_session
-from ibvs_sitl.case import load_case
+from ibvs_sitl.case import for_output, load_case
 from ibvs_sitl.orchestrator import Observer, finish_run, observe, wait_for_run, write_configs
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 
@@ -36,7 +36,7 @@ _START_TIMEOUT_S = 180.0
 def prepare(case_path: str | Path, folder: Path, plant_host: str = "plant", router_host: str = "recorder",
             output_mode: str = "rates", realtime: bool = False) -> tuple[Path, Path]:
     """Write ``plant.toml`` and ``companion.toml`` for containers into ``folder`` (created)."""
-    case = load_case(case_path)
+    case = for_output(load_case(case_path), output_mode)
     folder.mkdir(parents=True, exist_ok=True)
     plant = plant_config_for(case, realtime=realtime)
     companion = companion_config_for(case, output_mode=output_mode, realtime=realtime)
@@ -56,7 +56,7 @@ def record(case_path: str | Path, folder: Path, duration_s: float | None = None,
            plant_host: str = "plant", router_host: str = "recorder", output_mode: str = "rates", realtime: bool = False) -> dict:
     """Prepare the run folder, route and observe the run until the case's duration after the
     release, write the run folder's results; returns the summary."""
-    case = load_case(case_path)
+    case = for_output(load_case(case_path), output_mode)
     prepare(case_path, folder, plant_host, router_host, output_mode, realtime)
     duration = duration_s if duration_s is not None else case.info.duration_s
     status = StatusFile(status_file, "ibvs-sitl record")

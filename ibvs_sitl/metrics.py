@@ -35,7 +35,7 @@ def residual_p2p(run: Trajectory, window_s: float = 10.0) -> float:
 
 
 def summarize(run: Trajectory, case_name: str, wall_time_s: float, output_mode: str = "in-process",
-              controller: str = "paper") -> dict:
+              controller: str = "paper", control_rate_hz: float | None = None) -> dict:
     """The run's summary: the keys of ``ibvs-sitl run --json``."""
     sim_time = float(run.time_s[-1]) if run.time_s.size else 0.0
     t_conv = convergence_time(run)
@@ -43,6 +43,7 @@ def summarize(run: Trajectory, case_name: str, wall_time_s: float, output_mode: 
         "case": case_name,
         "controller": controller,
         "output_mode": output_mode,
+        "control_rate_hz": control_rate_hz,
         "sim_time_s": round(sim_time, 3),
         "wall_time_s": round(wall_time_s, 3),
         "real_time_factor": round(sim_time / wall_time_s, 2) if wall_time_s > 0 else math.inf,

@@ -49,7 +49,7 @@ from companion.ros2_node import subscription_key
 from companion.tomlconfig import ConfigError, to_toml
 from companion.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
-from ibvs_sitl.case import Case, load_case, with_control_rate
+from ibvs_sitl.case import Case, for_output, load_case, with_control_rate
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
@@ -246,7 +246,7 @@ def wait_for_run(obs: Observer, duration_s: float, started: float, check: Callab
 def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: float, output_mode: str, folder: Path) -> dict:
     """The run's trajectory from the observer, its summary, and the run folder's files."""
     run, extra = _trajectory(case, obs, t0, t0 + duration_s)
-    summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode)
+    summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode, case.timing.setpoint_rate_hz)
     summary["failsafe_events"] = extra["failsafe_events"]
     steps = extra["steps"]
     write_run_folder(case, run, summary, folder, {**{name: steps[name] for name in _STEP_EXTRAS}, "release_time_s": np.array(t0)})
@@ -275,6 +275,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     case = load_case(case_path)
     if options.control_rate_hz is not None:
         case = with_control_rate(case, options.control_rate_hz)
+    case = for_output(case, options.output_mode)
     duration = options.duration_s if options.duration_s is not None else case.info.duration_s
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"

@@ -50,5 +50,5 @@ def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: s
         controller=case.controller,
         level=case.level,
         output=dc.replace(config.output, mode=output_mode),
-        clock=dc.replace(config.clock, lockstep=not realtime, control_rate_hz=case.timing.control_rate_hz),
+        clock=dc.replace(config.clock, lockstep=not realtime, control_rate_hz=case.timing.control_rate_hz or 0.0),
     )

@@ -15,7 +15,7 @@ from tests.conftest import CASES
 pytestmark = pytest.mark.process
 
 SUMMARY_KEYS = {
-    "case", "controller", "output_mode", "sim_time_s", "wall_time_s", "real_time_factor", "converged",
+    "case", "controller", "output_mode", "control_rate_hz", "sim_time_s", "wall_time_s", "real_time_factor", "converged",
     "convergence_time_s", "final_position_error_m", "final_yaw_error_rad", "final_feature_error",
     "max_tilt_rad", "residual_p2p_m", "frames_published", "frames_used", "setpoints_received",
     "failsafe_events",
@@ -52,7 +52,8 @@ def test_sitl_run_json_summary_folder_and_no_children_left(tmp_path):
     assert set(summary) == SUMMARY_KEYS | {"run_folder"}
     run_folder = Path(summary.pop("run_folder"))
     assert summary["case"] == "case1" and summary["output_mode"] == "rates" and summary["sim_time_s"] >= 2.9
-    assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 2900
+    assert summary["control_rate_hz"] == 250.0  # body rates' default: a setpoint every 4 physics steps
+    assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 0.97 * 250 * 3
     assert len(summary["final_feature_error"]) == 4
     (folder,) = tmp_path.glob("case1-rates-*")
     assert folder == run_folder
@@ -74,7 +75,7 @@ def test_two_runs_in_parallel_do_not_collide(tmp_path):
     for p, (out, err) in zip(procs, results):
         assert p.returncode == 0, err
         summary = json.loads(out)
-        assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 1900
+        assert summary["frames_used"] > 0 and summary["setpoints_received"] >= 0.95 * 250 * 2
     namespaces = {_namespace(next((tmp_path / str(i)).glob("case1-*"))) for i in range(2)}
     assert len(namespaces) == 2
 

@@ -48,7 +48,7 @@ def test_mavproxy_sees_vehicle_and_companion_with_under_one_percent_loss(watched
     loss = _mavloss(tlog)
     packets, lost_pct = loss[(1, 1)]
     assert packets > 20 * DURATION_S and lost_pct < 1.0, loss
-    # the companion's packets arrive, but mavloss counts its sequence gaps as loss: its 1 kHz setpoints
+    # the companion's packets arrive, but mavloss counts its sequence gaps as loss: its 250 Hz setpoints
     # to 1/1 are (rightly) not forwarded to a ground station, as no MAVLink router forwards them
     assert loss[(1, 191)][0] >= DURATION_S, loss
 
@@ -58,7 +58,8 @@ def test_mavlogdump_reads_the_companion_tlog_both_directions(watched_run):
     tlog = folder / "companion.tlog"
     imu = _mavlogdump(tlog, "HIGHRES_IMU")
     setpoints = _mavlogdump(tlog, "SET_ATTITUDE_TARGET")
-    assert len(imu) >= 1000 * DURATION_S and len(setpoints) >= summary["setpoints_received"] * 0.99
+    assert summary["control_rate_hz"] == 250.0  # the default for body rates; the plant streams HIGHRES_IMU at it
+    assert len(imu) >= 250 * DURATION_S and len(setpoints) >= summary["setpoints_received"] * 0.99
     assert setpoints[-1]["data"]["type_mask"] == 128
     assert _mavlogdump(tlog, "HEARTBEAT") and _mavlogdump(tlog, "CAMERA_TRIGGER")
 
@@ -108,7 +109,7 @@ def test_torque_fidelity_of_the_emulated_rate_loop_is_exact(watched_run, tmp_pat
     """The tool that measures PX4's rate loop, on a run where the answer is known: the plant's own
     rate loop applies tau = k (rate_sp - gyro) with the companion's k, so applied = commanded at
     lag 0 (float32 setpoints on the wire aside)."""
-    _, folder, _, _ = watched_run
+    summary, folder, _, _ = watched_run
     assert float(np.load(folder / "telemetry.npz")["release_time_s"]) > 0
     plot = tmp_path / "torque.png"
     out = subprocess.run([sys.executable, "-m", "ibvs_sitl.torque_fidelity", str(folder), "--after", "1", "--plot", str(plot)],
@@ -117,5 +118,5 @@ def test_torque_fidelity_of_the_emulated_rate_loop_is_exact(watched_run, tmp_pat
     assert [r[0].strip() for r in rows] == ["roll", "pitch", "yaw"], out
     for axis, ratio, lag_ms, correlation, samples in rows:
         assert abs(float(ratio) - 1.0) < 0.005 and float(lag_ms) == 0 and float(correlation) > 0.999, out
-        assert int(samples) > 2500, out
+        assert int(samples) > 0.8 * summary["control_rate_hz"] * (DURATION_S - 1), out  # a setpoint each, after 1 s
     assert plot.stat().st_size > 10_000
