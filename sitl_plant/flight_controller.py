@@ -209,10 +209,11 @@ class FlightController:
             self.events.append(why)
 
     # ---- the 1 kHz update -------------------------------------------------------
-    def update(self, now_s: float, quat: np.ndarray, gyro_flu: np.ndarray, velocity_enu: np.ndarray, dt_s: float) -> tuple[float, np.ndarray]:
-        """Thrust (N, +z body) and torque (N m, FLU) for this step; runs the failsafe checks."""
+    def update(self, now_s: float, quat: np.ndarray, gyro_flu: np.ndarray, velocity_enu: np.ndarray,
+               dt_s: float) -> tuple[float, tuple[float, float, float]]:
+        """Thrust (N, +z body) and torque (N m, FLU; 3 floats) for this step; runs the failsafe checks."""
         if not self.armed:
-            return 0.0, np.zeros(3)
+            return 0.0, (0.0, 0.0, 0.0)
         p = self.params
         lost = self.mode == Mode.OFFBOARD and now_s - self.last_setpoint_s > p.offboard_loss_timeout_s
         if lost and p.offboard_loss_action in ("rtl", "land"):
@@ -234,12 +235,12 @@ class FlightController:
         return self._level_with_vertical_speed(quat, gyro_flu, velocity_enu, target_vz, dt_s)
 
     # ---- inner loops -------------------------------------------------------------
-    def rate_loop(self, rates_sp_flu: np.ndarray, gyro_flu: np.ndarray) -> np.ndarray:
+    def rate_loop(self, rates_sp_flu: np.ndarray, gyro_flu: np.ndarray) -> tuple[float, float, float]:
         """tau = rate_gain (rate_sp - gyro) (N m, FLU), in plain floats (numpy on 3-vectors costs more)."""
         kx, ky, kz = self.params.rate_gain_nm_s
         sx, sy, sz = floats(rates_sp_flu)
         gx, gy, gz = floats(gyro_flu)
-        return np.array([kx * (sx - gx), ky * (sy - gy), kz * (sz - gz)])
+        return kx * (sx - gx), ky * (sy - gy), kz * (sz - gz)
 
     def attitude_loop(self, quat: np.ndarray, quat_sp: np.ndarray) -> np.ndarray:
         """Body-rate setpoint (rad/s, FLU) turning ``quat`` toward ``quat_sp``."""
@@ -252,7 +253,7 @@ class FlightController:
         rotvec = np.zeros(3) if s < 1e-12 else vec * (2 * math.atan2(s, err[0]) / s)
         return np.asarray(self.params.attitude_gain_1_s) * rotvec
 
-    def _offboard(self, quat: np.ndarray, gyro_flu: np.ndarray) -> tuple[float, np.ndarray]:
+    def _offboard(self, quat: np.ndarray, gyro_flu: np.ndarray) -> tuple[float, tuple[float, float, float]]:
         p, sp = self.params, self.setpoint
         thrust = min(max(sp.thrust_norm, 0.0), 1.0) * p.thrust_max_n
         if isinstance(sp, RateSetpoint):
@@ -263,9 +264,9 @@ class FlightController:
                 rates_sp = rates_sp + sp.rates_flu_rad_s
             return thrust, self.rate_loop(rates_sp, gyro_flu)
         (ux, uy, uz), (mx, my, mz) = floats(sp.torque_flu_norm), p.torque_max_nm  # floats: np.clip costs 3 us
-        return thrust, np.array([min(max(ux, -1.0), 1.0) * mx, min(max(uy, -1.0), 1.0) * my, min(max(uz, -1.0), 1.0) * mz])
+        return thrust, (min(max(ux, -1.0), 1.0) * mx, min(max(uy, -1.0), 1.0) * my, min(max(uz, -1.0), 1.0) * mz)
 
-    def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, np.ndarray]:
+    def _level_with_vertical_speed(self, quat, gyro_flu, velocity_enu, target_vz, dt_s) -> tuple[float, tuple[float, float, float]]:
         p = self.params
         err = target_vz - float(velocity_enu[2])
         self._vz_integral = min(max(self._vz_integral + err * dt_s, -5.0), 5.0)

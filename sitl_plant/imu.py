@@ -33,10 +33,11 @@ class ImuNoise:
 
 @dataclass(frozen=True)
 class ImuSample:
-    """One IMU reading: gyro (rad/s, FLU), specific force (m/s^2, FLU)."""
+    """One IMU reading as plain floats (the plant samples it every 1 ms step): gyro (rad/s, FLU),
+    specific force (m/s^2, FLU)."""
 
-    gyro_rad_s: np.ndarray
-    accel_m_s2: np.ndarray
+    gyro_rad_s: tuple[float, float, float]
+    accel_m_s2: tuple[float, float, float]
 
 
 class Imu:
@@ -50,19 +51,19 @@ class Imu:
         n = self.noise
         bx, by, bz = n.gyro_bias_rad_s
         wx, wy, wz = floats(omega_flu_rad_s)
-        gyro = [wx + bx, wy + by, wz + bz]
+        gyro = (wx + bx, wy + by, wz + bz)
         accel = floats(specific_force_flu_m_s2)
         if n.gyro_rad_s > 0:
             ex, ey, ez = self._rng.normal(0.0, n.gyro_rad_s, 3).tolist()
-            gyro = [gyro[0] + ex, gyro[1] + ey, gyro[2] + ez]
+            gyro = (gyro[0] + ex, gyro[1] + ey, gyro[2] + ez)
         if n.accel_m_s2 > 0:
             ex, ey, ez = self._rng.normal(0.0, n.accel_m_s2, 3).tolist()
-            accel = [accel[0] + ex, accel[1] + ey, accel[2] + ez]
+            accel = (accel[0] + ex, accel[1] + ey, accel[2] + ez)
         return ImuSample(_saturated(gyro, GYRO_FULL_SCALE_RAD_S), _saturated(accel, ACCEL_FULL_SCALE_M_S2))
 
 
-def _saturated(v: list[float], full_scale: float) -> np.ndarray:
+def _saturated(v, full_scale: float) -> tuple[float, float, float]:
     """``v`` clipped to +-full_scale (NaN stays NaN, as np.clip leaves it), plain floats: np.clip costs 3 us."""
     if -full_scale <= min(v) and max(v) <= full_scale:  # the usual case; a NaN fails it and is looked at below
-        return np.array(v)
-    return np.array([x if -full_scale <= x <= full_scale or x != x else math.copysign(full_scale, x) for x in v])
+        return tuple(v)
+    return tuple(x if -full_scale <= x <= full_scale or x != x else math.copysign(full_scale, x) for x in v)

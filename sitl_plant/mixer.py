@@ -69,12 +69,12 @@ class Mixer:
         u = self.allocation.T @ rotor_thrusts_n
         return float(u[0]), u[1:]
 
-    def realise(self, thrust_n: float, torque_nm: np.ndarray) -> tuple[float, np.ndarray, bool]:
-        """The wrench the rotors actually produce for a demand, and the saturation flag. Within the
-        limits that is the demand itself (``torque_nm`` returned as given: callers do not modify it),
-        without the round trip's rounding."""
+    def realise(self, thrust_n: float, torque_nm) -> tuple[float, tuple[float, float, float], bool]:
+        """The wrench the rotors actually produce for a demand (torque: 3 floats), and the saturation
+        flag. Within the limits that is the demand itself (``torque_nm`` returned as given: callers
+        do not modify it), without the round trip's rounding."""
         demanded = self._demanded(thrust_n, torque_nm)
         if self._within(demanded):
             return float(thrust_n), torque_nm, False
         thrust, torque = self.wrench(np.clip(demanded, self.limits.min_n, self.limits.max_n))
-        return thrust, torque, True
+        return thrust, tuple(torque.tolist()), True

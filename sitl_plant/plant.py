@@ -66,9 +66,9 @@ class Plant:
         self.camera_stalled_until_s = -1.0
         self.release_time_us: int | None = None
         self.last_thrust_n = 0.0  # realised by the rotors in the last step (N, +z body)
-        self.last_torque_nm = np.zeros(3)  # realised (N m, FLU)
+        self.last_torque_nm = (0.0, 0.0, 0.0)  # realised (N m, FLU; 3 floats)
         self.commanded_thrust_n = 0.0  # what the flight controller asked of the mixer in the last step
-        self.commanded_torque_nm = np.zeros(3)
+        self.commanded_torque_nm = (0.0, 0.0, 0.0)
         self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
         sensing = config.sensing
@@ -183,7 +183,7 @@ class Plant:
         dt = self.step_s
         if self.held:
             self.k += 1
-            self.imu_sample = self.imu.sample(np.zeros(3), self._rest_specific_force())
+            self.imu_sample = self.imu.sample((0.0, 0.0, 0.0), self._rest_specific_force())
             return
         saturated = False
         if through_mixer:

@@ -152,7 +152,7 @@ def test_imu_saturates_at_a_mems_full_scale_as_a_touchdown_jolt_would_read():
     from sitl_plant.imu import ACCEL_FULL_SCALE_M_S2, GYRO_FULL_SCALE_RAD_S, Imu
 
     jolt = Imu().sample(np.array([50.0, -50.0, 1.0]), np.array([0.0, 0.0, 410.0]))  # 0.41 m/s stopped in 1 ms
-    assert jolt.gyro_rad_s.tolist() == [GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S, 1.0]
+    assert jolt.gyro_rad_s == (GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S, 1.0)
     assert jolt.accel_m_s2[2] == ACCEL_FULL_SCALE_M_S2
     # and full scale is a reading the companion accepts (its range check refuses only the impossible)
     assert GYRO_FULL_SCALE_RAD_S < GYRO_RANGE_RAD_S and ACCEL_FULL_SCALE_M_S2 < ACCEL_RANGE_M_S2
@@ -172,7 +172,7 @@ def test_the_plain_float_imu_equals_its_numpy_reference():
         np.testing.assert_array_equal(got.gyro_rad_s, gyro)
         np.testing.assert_array_equal(got.accel_m_s2, accel)
     nan = Imu().sample(np.array([np.nan, np.inf, -np.inf]), np.zeros(3)).gyro_rad_s
-    assert np.isnan(nan[0]) and nan[1:].tolist() == [GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S]
+    assert np.isnan(nan[0]) and nan[1:] == (GYRO_FULL_SCALE_RAD_S, -GYRO_FULL_SCALE_RAD_S)
 
 
 def _numpy_reference_step(state, params, thrust, torque, dt):
