@@ -38,7 +38,7 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.controller import virtual_spring_control
-from companion.frames import gravity_direction
+from companion.frames import floats, gravity_direction
 from companion.gravity import ComplementaryGravity
 from companion.jacobian import body_jacobian
 from companion.level import (ErrorIntegral, FeatureRateFilter, bounded_error, damped_features, lateral_error_limit_m,
@@ -239,13 +239,13 @@ class ControlStep:
             P = level_jacobian(P, y)
         if output == "hold":
             s = self.s_star
-        gyro = np.asarray(imu.gyro_flu_rad_s, dtype=float)
+        gyro = tuple(floats(imu.gyro_flu_rad_s))  # plain floats on to eq. 56 and the mapping
         out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
         if output == "hold":  # brake the vertical speed the frames left us with
             out = replace(out, thrust_n=hold_thrust_n(out.thrust_n, self._vertical.up_m_s,
                                                       self.config.failsafe.hold_vertical_damping_1_s,
                                                       self.config.controller.gravity_m_s2))
-        if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro.tolist()))):
+        if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro))):
             return None, ("nan_output", "non-finite controller input or output: nothing sent")
         self.counts[f"output_{output}"] += 1
         return self.mapper.map(out.thrust_n, out.torque_nm, gyro, attitude_q), problem

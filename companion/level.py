@@ -123,9 +123,9 @@ def gravity_aligned_points(points: np.ndarray, gravity_dir_flu: np.ndarray) -> n
 def level_jacobian(virtual_jacobian: np.ndarray, gravity_dir_flu: np.ndarray) -> np.ndarray:
     """Body Jacobian (4, 6) of the virtual features: their translational columns, and for rotation
     only the heading: a body rate ``w`` turns the heading at ``-y . w`` (rad/s)."""
-    P = np.array(virtual_jacobian, dtype=float, copy=True)
-    P[:, 3:6] = np.outer(P[:, 5], -np.asarray(gravity_dir_flu, dtype=float))
-    return P
+    gx, gy, gz = floats(gravity_dir_flu)  # plain floats: the copy and np.outer cost 5 us a control step
+    rows = virtual_jacobian.tolist() if isinstance(virtual_jacobian, np.ndarray) else virtual_jacobian
+    return np.array([(a, b, c, -f * gx, -f * gy, -f * gz) for a, b, c, _, _, f in rows])
 
 
 class FeatureRateFilter:

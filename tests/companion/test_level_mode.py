@@ -175,3 +175,16 @@ def test_gravity_aligned_points_equal_the_matrix_form():
         np.testing.assert_allclose(gravity_aligned_points(pts, y), virtual[:, :2] / virtual[:, 2:3], rtol=1e-12, atol=1e-14)
     upside_down = gravity_aligned_points(np.array([[0.1, 0.2]]), np.array([0.0, 0.0, 1.0]))
     assert np.isnan(upside_down).all()
+
+
+def test_level_jacobian_keeps_translation_and_turns_body_rates_into_heading_rate():
+    """Rotation enters the virtual features only through the heading, which a body rate ``w`` turns
+    at ``-y . w``: the plain-float columns against the numpy form, the heading column times ``-y``."""
+    from companion.level import level_jacobian
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        P, y = rng.normal(size=(4, 6)), gravity_direction(quat_from_euler(*rng.uniform(-0.5, 0.5, 3)))
+        got = level_jacobian(P, y)
+        np.testing.assert_array_equal(got[:, :3], P[:, :3])
+        np.testing.assert_allclose(got[:, 3:], np.outer(P[:, 5], -y), rtol=1e-15, atol=1e-15)
