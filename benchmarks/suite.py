@@ -5,10 +5,11 @@
 Prints the machine, then one table per benchmark, each row with its baseline measured in the same
 run and the ratio to it:
 
-* lockstep Case 1 (two processes, ``ibvs-sitl run``): 250 Hz and 1 kHz setpoints on one CPU,
+* lockstep Case 1 (two processes, ``ibvs-sitl run``): 250 Hz (the default for body rates) and
+  1 kHz setpoints on one CPU,
   against 1 kHz with the processes wherever the OS puts them (the old default), with the
   convergence each run reached (<= 5 cm and <= 0.02 rad by 20 s is the bar);
-* in-process Case 1 at 1 kHz and 250 Hz, against 1 kHz;
+* in-process Case 1 at 1 kHz and 250 Hz (the default), against 1 kHz;
 * frame -> features median / p99 at 320x240, 640x480 and 1280x720 (the companion's tracking
   extractor), against whole-image detection;
 * one control step (``ControlStep.step``, a new frame every 33rd call as at 30 Hz in 1 kHz) and
@@ -99,7 +100,7 @@ def sitl_rows(seconds: float) -> list[tuple]:
     base = lockstep(1000, -1, seconds)
     rows = []
     for name, rate, cpu in (("1 kHz, placed anywhere (baseline)", 1000, -1), ("1 kHz, one CPU", 1000, None),
-                            ("250 Hz, one CPU", 250, None)):
+                            ("250 Hz, one CPU (the default)", 250, None)):
         s = base if cpu == -1 else lockstep(rate, cpu, seconds)
         rows.append((name, f"{s['real_time_factor']:.2f}x", f"{s['real_time_factor'] / base['real_time_factor']:.2f}",
                      s["converged"], f"{100 * s['final_position_error_m']:.1f} cm", f"{s['final_yaw_error_rad']:.4f} rad"))
@@ -115,7 +116,7 @@ def in_process_rows(seconds: float) -> list[tuple]:
         run = simulate(with_control_rate(case, rate))
         rtf[rate] = seconds / (time.perf_counter() - started)
         rtf[f"err{rate}"] = float(run.position_error_m[-1])
-    return [(f"{rate} Hz" + (" (baseline)" if rate == 1000 else ""), f"{rtf[rate]:.1f}x", f"{rtf[rate] / rtf[1000]:.2f}",
+    return [(f"{rate} Hz" + (" (baseline)" if rate == 1000 else " (the default)"), f"{rtf[rate]:.1f}x", f"{rtf[rate] / rtf[1000]:.2f}",
              f"{100 * rtf[f'err{rate}']:.1f} cm") for rate in (1000, 250)]
 
 
