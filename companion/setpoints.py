@@ -32,13 +32,16 @@ class OutputConfig:
     Normalization must match the flight controller: thrust 1.0 = ``thrust_max_n`` (N), actuator
     control 1.0 = ``torque_max_nm`` (N m, FRD roll/pitch/yaw), and its rate loop
     ``tau = rate_gain_nm_s (rate_sp - gyro)`` (N m per rad/s); sitl-plant's FC_* parameters.
+    With ``rate_gain_nm_s`` equal to eq. 56's ``gamma`` (the default, 1.5, for both) the gyro
+    cancels out of ``rate_sp = gyro + tau / rate_gain`` and the flight controller's loop flies
+    the damping on its own gyro.
     """
 
     mode: Literal["rates", "torque"] = "rates"
     rates_with_attitude: bool = False
     thrust_max_n: float = 24.0
     torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
-    rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
+    rate_gain_nm_s: tuple[float, float, float] = (1.5, 1.5, 1.5)
 
     def __post_init__(self) -> None:
         if self.mode not in ("rates", "torque"):

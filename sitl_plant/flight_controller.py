@@ -14,7 +14,12 @@ Actuation models, so a companion can invert them exactly:
 * thrust: ``T = thrust_norm * thrust_max_n`` (N), ``thrust_norm`` in [0, 1];
 * rate loop (body rates + thrust): ``tau = rate_gain (rate_sp - gyro)`` per
   FLU axis (N m), with ``gyro`` the rate sent in that step's HIGHRES_IMU. A
-  torque ``tau`` is therefore flown exactly by ``rate_sp = gyro + tau / rate_gain``;
+  torque ``tau`` is therefore flown exactly by ``rate_sp = gyro + tau / rate_gain``.
+  The default gain, 1.5 N m s/rad on every axis, is eq. 56's damping ``gamma``
+  of the shipped cases: the companion's gyro then cancels out of that mapping,
+  and this loop flies the damping on its own newest gyro between two setpoints
+  (a weaker loop under setpoints held for 4 ms turns the law's ``-gamma omega``
+  on a stale ``omega`` into a 125 Hz torque oscillation, see docs/performance.md);
 * attitude + thrust: ``rate_sp = attitude_gain * e`` (1/s) with ``e`` the
   rotation vector from the attitude to the setpoint (body), then the rate loop;
 * direct torque (SET_ACTUATOR_CONTROL_TARGET group 0): ``tau = u * torque_max_nm``
@@ -79,7 +84,7 @@ class FcParams:
 
     thrust_max_n: float = 24.0
     torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
-    rate_gain_nm_s: tuple[float, float, float] = (0.6, 0.6, 1.0)
+    rate_gain_nm_s: tuple[float, float, float] = (1.5, 1.5, 1.5)
     attitude_gain_1_s: tuple[float, float, float] = (6.0, 6.0, 3.0)
     vz_gain_1_s: float = 3.0
     vz_integral_1_s2: float = 2.0

@@ -90,3 +90,29 @@ def test_a_long_camera_stall_in_a_fast_descent_is_braked_by_the_hold_not_flown_i
         assert speed > 1.5 and not landing_first, run.events
     else:
         assert speed <= 0.6 and landing_first, run.events
+
+
+def test_body_rates_held_for_4_ms_fly_case1_as_1_khz_does_without_a_torque_oscillation(case1, case1_run):
+    """The default 250 Hz body rates (``case1_run``) against the paper's 1 kHz. The plant's rate
+    loop flies the damping on its own gyro (its gain is eq. 56's gamma): with a weaker one (0.6)
+    the law's ``-gamma omega`` on a 4 ms old ``omega`` made a 125 Hz torque oscillation at hover,
+    0.61 N m from one 10 ms record to the next."""
+    from ibvs_sitl.case import with_control_rate
+    from ibvs_sitl.metrics import convergence_time
+
+    fast = simulate(with_control_rate(case1, 1000))
+    assert abs(convergence_time(case1_run) - convergence_time(fast)) < 0.05  # 14.39 s both (measured)
+    for run in (case1_run, fast):
+        last = run.time_s >= run.time_s[-1] - 10.0
+        assert np.abs(np.diff(run.torque_nm[last], axis=0)).mean() < 0.005  # measured 1e-4, 2e-4 N m
+
+
+def test_the_far_start_on_saturating_rotors_converges_with_body_rates_at_250_hz():
+    """The paper's mode from 20 m up and 5 m off on 0-6 N rotors (saturated on ~20 % of the steps):
+    converged at 28.5 s (28.2 s at 1 kHz); with the old rate-loop gain it stalled 1.3 m above the goal."""
+    from ibvs_sitl.case import load_case
+    from ibvs_sitl.metrics import convergence_time
+    from tests.conftest import CASES
+
+    run = simulate(load_case(CASES / "case-far.toml"))
+    assert convergence_time(run) is not None and run.position_error_m[-1] < 0.05
