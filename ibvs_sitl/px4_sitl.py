@@ -31,12 +31,18 @@ from companion.config import CompanionConfig
 from ibvs_sitl.shipped import configs_dir
 
 __all__ = ["PX4_AIRFRAME", "PX4_MODEL", "PRIVATE_NETWORK_ENV", "px4_binary", "free_px4_instance", "simulator_port",
-           "companion_for_px4", "px4_command", "private_network_command"]
+           "companion_for_px4", "px4_command", "private_network_command", "PX4_RATE_GAIN_NM_S"]
 
 PX4_AIRFRAME = configs_dir() / "px4" / "22100_ibvs_plus"
 PX4_MODEL = "ibvs_plus"
 _UDP_PORTS = (14540, 14580, 18570, 14280, 14030, 13030, 13280)
 _SIMULATOR_PORT = 4560
+PX4_RATE_GAIN_NM_S = (0.6, 0.6, 1.0)
+"""The companion's torque-to-rate gain for PX4 with the shipped airframe (docs/px4.md). PX4's own
+loop applies only 0.106 / 0.106 / 0.300 N m s/rad, too weak to fly eq. 56's damping (gamma = 1.5)
+the way the plant's emulated loop does: with ``rate_gain_nm_s = gamma`` PX4 applied 7 % of the
+law's torque and the level mode lost its landmarks 1.5 s after the release; with this gain both
+modes converge (measured with real PX4 at 250 Hz setpoints, 2026-12-13)."""
 PRIVATE_NETWORK_ENV = "IBVS_SITL_PRIVATE_NETWORK"
 """Set inside the private network namespace (so a run re-executed there does not do it again)."""
 
@@ -71,9 +77,11 @@ def simulator_port(instance: int) -> int:
 
 def companion_for_px4(companion: CompanionConfig, instance: int) -> CompanionConfig:
     """``companion`` (the case's target and gains) on PX4's onboard link, out of lockstep (PX4's
-    lockstep is with its simulator; the companion talks to it over UDP)."""
+    lockstep is with its simulator; the companion talks to it over UDP), with the torque-to-rate
+    gain measured for PX4 (:data:`PX4_RATE_GAIN_NM_S`)."""
     return dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpin:127.0.0.1:{14540 + instance}", autopilot="px4"),
-                      clock=dc.replace(companion.clock, lockstep=False))
+                      clock=dc.replace(companion.clock, lockstep=False),
+                      output=dc.replace(companion.output, rate_gain_nm_s=PX4_RATE_GAIN_NM_S))
 
 
 def px4_command(build: Path, folder: Path, instance: int) -> tuple[list[str], dict[str, str], Path]:

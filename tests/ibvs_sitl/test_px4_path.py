@@ -49,6 +49,8 @@ def test_a_taken_simulator_port_moves_to_the_next_instance():
 def test_the_companion_listens_where_px4_sends_and_is_out_of_lockstep():
     c = companion_for_px4(CompanionConfig(), 2)
     assert c.mavlink.url == "udpin:127.0.0.1:14542" and c.mavlink.autopilot == "px4" and not c.clock.lockstep
+    # not the plant's gamma-matched 1.5: PX4's loop (0.106 N m s/rad) is too weak to fly the damping
+    assert c.output.rate_gain_nm_s == (0.6, 0.6, 1.0) and CompanionConfig().output.rate_gain_nm_s == (1.5, 1.5, 1.5)
 
 
 def _airframe_params() -> dict[str, float]:
