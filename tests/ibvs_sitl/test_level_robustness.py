@@ -56,10 +56,8 @@ def test_a_far_start_on_limited_rotors_converges_within_the_tilt_limit():
     print(f"20 m up, 5 m off, 0-6 N rotors: converged at {convergence_time(run)} s, max tilt {run.tilt_rad.max():.4f} rad, "
           f"saturated {run.saturated.mean() * 100:.1f} % of steps, {run.frames_dropped} frames without every landmark")
     assert convergence_time(run) is not None
-    # the bound is on the tilt the features ask for; the vehicle overshoots it by 1 mrad with setpoints
-    # at 1 kHz, by 2 mrad at the default 250 Hz
-    assert run.tilt_rad.max() <= case.level.max_tilt_rad + 5e-3
-    assert run.saturated.mean() <= 0.08  # measured 6.9 % (4.0 % with setpoints at 1 kHz)
+    assert run.tilt_rad.max() <= case.level.max_tilt_rad + 1e-3
+    assert run.saturated.mean() <= 0.08  # measured 6.1 % (4.0 % with setpoints at 1 kHz)
     assert run.frames_dropped == 0
 
 
