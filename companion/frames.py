@@ -189,8 +189,9 @@ ned_to_enu = enu_to_ned
 
 def quat_enu_flu_to_ned_frd(q_enu_flu: np.ndarray) -> np.ndarray:
     """Attitude FLU->ENU as the MAVLink attitude FRD->NED (w, x, y, z), w >= 0:
-    ``q_NED_ENU * q * q_FLU_FRD`` (180 deg about (1, 1, 0)/sqrt(2), and about x), multiplied out on plain floats (two numpy quaternion products
-    cost ~6 us; the plant and the companion convert an attitude every step)."""
+    ``q_NED_ENU * q * q_FLU_FRD`` (180 deg about (1, 1, 0)/sqrt(2), and about x), multiplied out
+    on plain floats (two numpy quaternion products cost ~6 us; the plant and the companion
+    convert an attitude every step)."""
     w, x, y, z = floats(q_enu_flu)
     # q * (0, 1, 0, 0) = (-x, w, z, -y); then (0, s, s, 0) * that
     qw, qx, qy, qz = -_S * (w + z), -_S * (x + y), _S * (y - x), _S * (z - w)
