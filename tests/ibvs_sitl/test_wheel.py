@@ -97,4 +97,5 @@ def test_two_process_run_named_case_in_process_and_batch_from_an_empty_folder(in
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = (tmp_path / "my-batch" / "reproduction.md").read_text()
     assert "| case1 |" in report and (tmp_path / "my-batch" / "figures" / "case1.png").is_file()
+    assert "body-rate setpoints at 250 Hz" in report
     assert sorted(p.name for p in tmp_path.iterdir()) == ["my-batch", "runs"]  # nothing else written
