@@ -166,7 +166,8 @@ RATES_CONTROL_RATE_HZ = 250.0
 def for_output(case: Case, output_mode: str) -> Case:
     """``case`` with its control rate settled for ``output_mode`` if the case names none: body rates
     at 250 Hz, the fastest a real flight controller takes offboard over MAVLink (ArduCopter streams
-    at most 250 Hz at its default loop rate, PX4 less), its rate loop and the physics still at 1 kHz;
+    at most 250 Hz at its default loop rate; PX4 SITL streamed ~247 Hz when asked for 250), its
+    rate loop and the physics still at 1 kHz;
     torque at every physics step, the paper's 1 kHz (a torque held for 4 ms makes the damping
     ``gamma dt / I`` = 5 and the attitude loop unstable)."""
     if case.timing.control_rate_hz is not None:
