@@ -19,7 +19,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from companion.detection import BlobDetector, BlobTracker  # noqa: E402
-from companion.frames import quat_from_euler  # noqa: E402
+from ibvs_common.frames import quat_from_euler  # noqa: E402
 from companion.vision import FeatureExtractor, Intrinsics  # noqa: E402
 from ibvs_sitl.case import load_case  # noqa: E402
 from sitl_plant.render import Renderer, RenderSettings  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 from companion.controller import VirtualSpringGains, virtual_spring_control
 from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
-from companion.frames import gravity_direction, quat_from_euler
+from ibvs_common.frames import gravity_direction, quat_from_euler
 from sitl_plant.mixer import Mixer
 from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, step
 
@@ -56,7 +56,7 @@ class _Sink:
 
 
 def _imu_frame() -> bytes:
-    from companion.mavlink_io import mavutil
+    from ibvs_common.mavlink_io import mavutil
 
     packer = mavutil.mavlink.MAVLink(_Sink(), srcSystem=1, srcComponent=1)
     return bytes(packer.highres_imu_encode(1_000_000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0, 0, 0, 1013.25, 0, 0, 20.0, 63).pack(packer))
@@ -65,8 +65,8 @@ def _imu_frame() -> bytes:
 @pytest.mark.parametrize("reader", ["fastpath", "pymavlink"])
 def test_reading_a_highres_imu_packet(benchmark, reader):
     """The lockstep exchange's largest message, read by the fast path and by pymavlink's parser."""
-    from companion import mavlink_fastpath
-    from companion.mavlink_io import mavutil
+    from ibvs_common import mavlink_fastpath
+    from ibvs_common.mavlink_io import mavutil
 
     frame = _imu_frame()
     parser = mavutil.mavlink.MAVLink(None)
@@ -77,8 +77,8 @@ def test_reading_a_highres_imu_packet(benchmark, reader):
 
 @pytest.mark.parametrize("writer", ["fastpath", "pymavlink"])
 def test_sending_a_set_attitude_target(benchmark, writer):
-    from companion import mavlink_fastpath
-    from companion.mavlink_io import mavutil
+    from ibvs_common import mavlink_fastpath
+    from ibvs_common.mavlink_io import mavutil
 
     class Link:
         mav = mavutil.mavlink.MAVLink(_Sink(), srcSystem=245, srcComponent=190)

@@ -1,8 +1,5 @@
-"""IBVS companion: the daemon next to a flight controller, its pure core and wire formats."""
+"""IBVS companion: the daemon next to a flight controller and its pure core."""
 
-from importlib.metadata import PackageNotFoundError, version
+from ibvs_common import __version__
 
-try:
-    __version__ = version("ibvs-companion")
-except PackageNotFoundError:  # run from a source tree that was never installed
-    __version__ = "0+unknown"
+__all__ = ["__version__"]

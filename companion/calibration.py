@@ -14,7 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from companion.image_wire import CameraInfo, FrameError
+from ibvs_common.image_wire import CameraInfo, FrameError
 
 __all__ = ["CalibrationError", "load_calibration"]
 

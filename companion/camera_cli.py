@@ -5,7 +5,7 @@
 
 Frames go out on the companion's keys (``raw`` or ``jpeg`` on ``<ns>/camera/image``, intrinsics as
 JSON on ``<ns>/camera/info``) or as a ROS 2 camera over rmw_zenoh (``ros2``: Image or, with
-``--ros2-format jpeg|png``, CompressedImage, and CameraInfo), see :mod:`companion.camera_stream`.
+``--ros2-format jpeg|png``, CompressedImage, and CameraInfo), see :mod:`ibvs_common.camera_stream`.
 The intrinsics and lens distortion come from ``--calibration`` (OpenCV or ROS YAML,
 :mod:`companion.calibration`); the companion undistorts the landmark points with them. Without a
 calibration no intrinsics are published and the companion uses its own ``[camera]`` table.
@@ -28,14 +28,14 @@ import time
 import cv2
 import numpy as np
 
-from companion import __version__, ros2_wire
+from ibvs_common import __version__, ros2_wire
 from companion.calibration import CalibrationError, load_calibration
-from companion.camera_stream import CameraStream
-from companion.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS, FrameError
-from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event
-from companion.ros2_node import Ros2Node
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS, FrameError
+from ibvs_common.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event
+from ibvs_common.ros2_node import Ros2Node
 from companion.video_source import SourceError, VideoSource
-from companion.zenoh_session import open_session
+from ibvs_common.zenoh_session import open_session
 
 __all__ = ["main"]
 

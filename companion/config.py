@@ -20,13 +20,13 @@ from typing import Literal
 from companion.controller import VirtualSpringGains
 from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
-from companion.camera_stream import CameraStream
-from companion.image_wire import ENCODINGS
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import ENCODINGS
 from companion.level import LevelSettings
-from companion.mavlink_url import check_url
+from ibvs_common.mavlink_url import check_url
 from companion.setpoints import OutputConfig
 from companion.supervisor import FailsafeConfig, StartupConfig
-from companion.tomlconfig import ConfigError, build, load_toml
+from ibvs_common.tomlconfig import ConfigError, build, load_toml
 
 __all__ = [
     "MavlinkConfig", "ZenohConfig", "CameraConfig", "DetectionConfig", "TargetConfig", "OutputConfig",
@@ -37,7 +37,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class MavlinkConfig:
-    """Link to the flight controller (any pymavlink URL, see :mod:`companion.mavlink_url`), our ids,
+    """Link to the flight controller (any pymavlink URL, see :mod:`ibvs_common.mavlink_url`), our ids,
     the FCU's ids, optional signing key. The default listens on UDP 14540, where PX4 SITL (and
     sitl-plant) send their onboard link, as MAVSDK's and MAVROS's defaults do.
 
@@ -46,7 +46,7 @@ class MavlinkConfig:
     HIGHRES_IMU and ATTITUDE_QUATERNION (on the first heartbeat, after an FCU restart and while the
     IMU stream is silent): -1 the stack's default (ArduPilot 4000 us, PX4 nothing), 0 nothing.
 
-    Signing (:mod:`companion.signing`): ``signing_key_file`` (64 hex digits or a passphrase);
+    Signing (:mod:`ibvs_common.signing`): ``signing_key_file`` (64 hex digits or a passphrase);
     ``signing_state_file`` where the replay guard persists ("" the default,
     ``~/.local/state/ibvs-sitl/signing-companion-HASH.json``); ``signing_unsigned`` message names
     accepted unsigned on the signed link (none by default)."""

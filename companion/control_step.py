@@ -38,7 +38,7 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.controller import virtual_spring_control
-from companion.frames import floats, gravity_direction
+from ibvs_common.frames import floats, gravity_direction
 from companion.gravity import ComplementaryGravity
 from companion.jacobian import body_jacobian
 from companion.level import (ErrorIntegral, FeatureRateFilter, bounded_error, damped_features, lateral_error_limit_m,

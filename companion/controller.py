@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 from companion.moments import wrap_alpha
 
 __all__ = ["VirtualSpringGains", "ControlOutput", "virtual_spring_control", "feature_error"]

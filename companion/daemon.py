@@ -2,7 +2,7 @@
 
 Inputs: camera frames on Zenoh (``<ns>/camera/image``: raw or JPEG, with
 intrinsics on ``<ns>/camera/info``; or a ROS 2 camera over rmw_zenoh, an Image or
-CompressedImage topic and its CameraInfo: :mod:`companion.camera_stream`); the flight controller
+CompressedImage topic and its CameraInfo: :mod:`ibvs_common.camera_stream`); the flight controller
 through an :class:`~companion.fcu_link.FcuLink` (MAVLink: HEARTBEAT,
 ATTITUDE_QUATERNION, HIGHRES_IMU, CAMERA_TRIGGER, COMMAND_ACK).
 Outputs: one setpoint per IMU sample, stamped with its time (SET_ATTITUDE_TARGET
@@ -10,7 +10,7 @@ rates + thrust, or SET_ACTUATOR_CONTROL_TARGET torque + thrust); a 1 Hz
 HEARTBEAT as an onboard controller; STATUSTEXT on every state change; each
 frame's features as JSON on ``<ns>/companion/features`` (``stamp_ns``, ``s``,
 normalized ``points``, or ``rejected`` with the reason). Logs go to stderr as
-logfmt lines (:mod:`companion.logs`).
+logfmt lines (:mod:`ibvs_common.logs`).
 
 Frames are decoded and their landmarks found in Zenoh's callback thread; the
 control step (:class:`~companion.control_step.ControlStep`, pure) runs in the
@@ -38,20 +38,20 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from companion import __version__, ros2_wire, topics
+from ibvs_common import __version__, ros2_wire, topics
 from companion.config import CompanionConfig, load_companion_config
 from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, LoopLatency, MavlinkFcuLink
-from companion.health import StatusFile
-from companion.image_wire import FrameError
-from companion.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
-from companion.mavlink_io import Tlog
-from companion.ros2_node import Ros2Node
-from companion.signing import signing_of
+from ibvs_common.health import StatusFile
+from ibvs_common.image_wire import FrameError
+from ibvs_common.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event, reason_key
+from ibvs_common.mavlink_io import Tlog
+from ibvs_common.ros2_node import Ros2Node
+from ibvs_common.signing import signing_of
 from companion.teach import teach
-from companion.tomlconfig import ConfigError
+from ibvs_common.tomlconfig import ConfigError
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
-from companion.zenoh_session import open_session
+from ibvs_common.zenoh_session import open_session
 
 __all__ = ["main", "Companion", "FeatureStore"]
 

@@ -4,7 +4,7 @@ The daemon talks to the flight controller only through :class:`FcuLink`
 (the shape of httpx's transport: send, receive, close), so everything above
 it is tested without MAVLink. :class:`MavlinkFcuLink` is the one
 implementation that speaks MAVLink 2, and the one place where MAVLink's FRD
-and NED meet the companion's FLU and ENU (through :mod:`companion.frames`):
+and NED meet the companion's FLU and ENU (through :mod:`ibvs_common.frames`):
 
 * in: HEARTBEAT -> :class:`Heartbeat` (the flight stack, and whether its mode is the offboard
   mode and it is armed); ATTITUDE_QUATERNION (FRD -> NED) ->
@@ -44,11 +44,11 @@ import numpy as np
 from companion.config import MavlinkConfig
 from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
-from companion.frames import quat_ned_frd_to_enu_flu
-from companion import mavlink_fastpath
-from companion.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
+from ibvs_common.frames import quat_ned_frd_to_enu_flu
+from ibvs_common import mavlink_fastpath
+from ibvs_common.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
-from companion.signing import signing_of
+from ibvs_common.signing import signing_of
 
 __all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "LoopLatency", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
 

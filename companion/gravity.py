@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.frames import gravity_direction
+from ibvs_common.frames import gravity_direction
 
 __all__ = ["GravityConfig", "gravity_from_attitude", "ComplementaryGravity"]
 

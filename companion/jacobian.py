@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from companion.frames import CAMERA_FROM_BODY, skew
+from ibvs_common.frames import CAMERA_FROM_BODY, skew
 
 __all__ = ["camera_twist_transform", "body_jacobian"]
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
 
@@ -110,7 +110,7 @@ def leveling_rotation(gravity_dir_flu: np.ndarray) -> np.ndarray:
 def gravity_aligned_points(points: np.ndarray, gravity_dir_flu: np.ndarray) -> np.ndarray:
     """Normalized points (N, 2) of the real camera -> the same bearings in the level virtual camera
     (NaN where a bearing points above the virtual camera's horizon). The camera axes are the body
-    FRD axes (:data:`~companion.frames.CAMERA_FROM_BODY`), so the virtual camera turns the bearings
+    FRD axes (:data:`~ibvs_common.frames.CAMERA_FROM_BODY`), so the virtual camera turns the bearings
     by ``C R_t C^T`` with ``C = diag(1, -1, -1)``; plain floats."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _leveling_entries(gravity_dir_flu)
     out = []

@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from companion.frames import floats, flu_to_frd, quat_enu_flu_to_ned_frd
+from ibvs_common.frames import floats, flu_to_frd, quat_enu_flu_to_ned_frd
 
 __all__ = ["OutputConfig", "RateCommand", "TorqueCommand", "SetpointMapper"]
 

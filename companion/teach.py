@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.image_wire import FrameError
-from companion.logs import log_event
+from ibvs_common.image_wire import FrameError
+from ibvs_common.logs import log_event
 from companion.moments import DegeneratePointSet, Moments, features_from_moments
-from companion.ros2_node import Ros2Node
+from ibvs_common.ros2_node import Ros2Node
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement
-from companion.zenoh_session import open_session
+from ibvs_common.zenoh_session import open_session
 
 __all__ = ["teach"]
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 
 __all__ = ["VerticalSpeed", "hold_thrust_n"]
 

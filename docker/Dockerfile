@@ -24,6 +24,7 @@ RUN python3 -m venv /opt/ibvs \
 FROM ${BASE_IMAGE}
 COPY --from=deps /opt/ibvs /opt/ibvs
 COPY pyproject.toml README.md LICENSE MANIFEST.in /src/
+COPY ibvs_common /src/ibvs_common
 COPY companion /src/companion
 COPY sitl_plant /src/sitl_plant
 COPY ibvs_sitl /src/ibvs_sitl
@@ -42,6 +43,6 @@ ENV PATH=/opt/ibvs/bin:$PATH PYTHONUNBUFFERED=1
 # healthy = the process rewrote its status file within 5 s (the plant: stepping; the companion: its
 # state machine running; the recorder: subscribed); the daemons take --status-file
 HEALTHCHECK --interval=2s --timeout=2s --start-period=20s --retries=3 \
-    CMD python3 -m companion.health /tmp/status.json --max-age 5
+    CMD python3 -m ibvs_common.health /tmp/status.json --max-age 5
 STOPSIGNAL SIGTERM
 CMD ["ibvs-companion", "--status-file", "/tmp/status.json"]

@@ -20,7 +20,7 @@ import numpy as np
 from companion.controller import VirtualSpringGains
 from companion.level import LevelSettings
 from companion.moments import Moments, features_from_moments
-from companion.tomlconfig import ConfigError, build, load_toml_with_base
+from ibvs_common.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings

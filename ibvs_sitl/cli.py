@@ -36,9 +36,9 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from companion import __version__
-from companion.mavlink_url import check_url
-from companion.tomlconfig import ConfigError
+from ibvs_common import __version__
+from ibvs_common.mavlink_url import check_url
+from ibvs_common.tomlconfig import ConfigError
 from ibvs_sitl.case import for_output, load_case, with_control_rate
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize

@@ -30,7 +30,7 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.control_step import ControlStep, ImuSample
-from companion.frames import frd_to_flu
+from ibvs_common.frames import frd_to_flu
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.vision import PointMeasurement
 from ibvs_sitl.case import Case, for_output

@@ -19,8 +19,8 @@ import shutil
 import time
 from pathlib import Path
 
-from companion.health import StatusFile
-from companion.zenoh_session import open_session
+from ibvs_common.health import StatusFile
+from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.case import for_output, load_case
 from ibvs_sitl.orchestrator import Observer, finish_run, observe, wait_for_run, write_configs
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for

@@ -42,12 +42,12 @@ from typing import Callable
 
 import numpy as np
 
-from companion import topics
-from companion.camera_stream import CameraStream
-from companion.image_wire import FrameError
-from companion.ros2_node import subscription_key
-from companion.tomlconfig import ConfigError, to_toml
-from companion.zenoh_session import open_session
+from ibvs_common import topics
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import FrameError
+from ibvs_common.ros2_node import subscription_key
+from ibvs_common.tomlconfig import ConfigError, to_toml
+from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
 from ibvs_sitl.case import Case, for_output, load_case, with_control_rate
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port

@@ -5,7 +5,7 @@ pair's files (``configs/sitl/``, or others given) and put the case into them:
 the plant gets the world and the start pose, the companion the target seen
 from the goal, the camera, the landmark count, the controller gains and the
 level mode. The orchestrator writes both into the run folder
-(:func:`~companion.tomlconfig.to_toml`) and points each process at its file;
+(:func:`~ibvs_common.tomlconfig.to_toml`) and points each process at its file;
 the in-process loop uses the same objects.
 """
 

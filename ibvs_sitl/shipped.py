@@ -11,7 +11,7 @@ import importlib.resources
 import shutil
 from pathlib import Path
 
-from companion.tomlconfig import ConfigError
+from ibvs_common.tomlconfig import ConfigError
 
 __all__ = ["configs_dir", "case_names", "resolve_case", "copy_configs", "SITL_PLANT", "SITL_COMPANION"]
 

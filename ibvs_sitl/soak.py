@@ -24,8 +24,8 @@ from typing import Callable
 
 import numpy as np
 
-from companion import topics
-from companion.zenoh_session import open_session
+from ibvs_common import topics
+from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.case import for_output, load_case
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.orchestrator import write_configs

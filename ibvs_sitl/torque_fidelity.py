@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import load_companion_config
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 
 __all__ = ["AxisFit", "commanded_torque", "fit_axes", "main"]
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from ibvs_common.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
 from sitl_plant.rigid_body import RigidBodyState
 
 __all__ = ["ServoPacket", "decode_servo_packet", "RotorGeometry", "PLUS", "X", "FRAMES", "rotor_thrusts", "wrench", "sensor_line"]

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from companion.frames import quat_from_euler, quat_multiply
+from ibvs_common.frames import quat_from_euler, quat_multiply
 
 __all__ = ["AttitudeError"]
 

@@ -18,7 +18,7 @@ from functools import cached_property
 
 import numpy as np
 
-from companion.frames import CAMERA_FROM_BODY, quat_from_euler, quat_to_matrix
+from ibvs_common.frames import CAMERA_FROM_BODY, quat_from_euler, quat_to_matrix
 
 __all__ = ["PinholeCamera"]
 

@@ -18,10 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from companion.camera_stream import CameraStream
-from companion.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
-from companion.mavlink_url import check_url
-from companion.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
+from ibvs_common.mavlink_url import check_url
+from ibvs_common.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.flight_controller import FcParams
 from sitl_plant.imu import ImuNoise
@@ -87,7 +87,7 @@ class FrameOutput:
     """How frames go out: ``raw`` or ``jpeg`` on ``<ns>/camera/image``, or ``ros2``: the ROS 2
     topic ``ros2_topic`` over rmw_zenoh as ``ros2_format`` (an Image encoding such as mono8 or
     rgb8, or jpeg / png: a CompressedImage on ``<ros2_topic>/compressed``), with its
-    ``camera_info`` (see companion.camera_stream)."""
+    ``camera_info`` (see ibvs_common.camera_stream)."""
 
     encoding: Literal["raw", "jpeg", "ros2"] = "raw"
     jpeg_quality: int = 95

@@ -49,7 +49,7 @@ from enum import Enum
 
 import numpy as np
 
-from companion.frames import floats, quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
+from ibvs_common.frames import floats, quat_multiply, quat_from_euler, yaw_of, quat_to_matrix
 
 __all__ = [
     "Mode",

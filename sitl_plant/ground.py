@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import quat_from_euler, yaw_of
+from ibvs_common.frames import quat_from_euler, yaw_of
 from sitl_plant.rigid_body import RigidBodyState
 
 __all__ = ["Contact", "ground_contact"]

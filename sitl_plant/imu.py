@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 
 __all__ = ["ImuNoise", "ImuSample", "Imu", "GYRO_FULL_SCALE_RAD_S", "ACCEL_FULL_SCALE_M_S2"]
 

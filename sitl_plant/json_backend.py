@@ -20,9 +20,9 @@ import math
 import socket
 from contextlib import ExitStack
 
-from companion.health import StatusFile
-from companion.logs import OnceLog, reason_key
-from companion.zenoh_session import open_session
+from ibvs_common.health import StatusFile
+from ibvs_common.logs import OnceLog, reason_key
+from ibvs_common.zenoh_session import open_session
 from sitl_plant.ardupilot_json import FRAMES, decode_servo_packet, rotor_thrusts, sensor_line, wrench
 from sitl_plant.config import PlantConfig
 from sitl_plant.external_step import step_under

@@ -56,11 +56,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
-from companion import mavlink_fastpath
-from companion.logs import OnceLog, log_event, reason_key
-from companion.mavlink_io import bad_data_reason, mavutil, open_link, px4_custom_mode
-from companion.signing import Signing
+from ibvs_common.frames import enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, yaw_of
+from ibvs_common import mavlink_fastpath
+from ibvs_common.logs import OnceLog, log_event, reason_key
+from ibvs_common.mavlink_io import bad_data_reason, mavutil, open_link, px4_custom_mode
+from ibvs_common.signing import Signing
 from sitl_plant.config import Telemetry
 from sitl_plant.flight_controller import DESCENDING_MODES, PX4_MAIN_MODE, AttitudeSetpoint, CommandResult, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.gps import enu_to_geodetic
@@ -93,7 +93,7 @@ _FAST_SEND = {"attitude_quaternion_send": mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
 
 def _send_message(conn, method: str, args: tuple) -> None:
     """pymavlink's ``conn.mav.<method>(*args)``; the lockstep exchange's own messages through
-    :func:`companion.mavlink_fastpath.send` (the same bytes)."""
+    :func:`ibvs_common.mavlink_fastpath.send` (the same bytes)."""
     msg_id = _FAST_SEND.get(method)
     if msg_id is None:
         getattr(conn.mav, method)(*args)

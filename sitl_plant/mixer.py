@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 
 __all__ = ["RotorLimits", "Mixer"]
 

@@ -15,8 +15,8 @@ import dataclasses
 
 import numpy as np
 
-from companion.image_wire import Frame
-from companion.frames import floats, gravity_direction
+from ibvs_common.image_wire import Frame
+from ibvs_common.frames import floats, gravity_direction
 from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.config import PlantConfig
 from sitl_plant.flight_controller import DESCENDING_MODES, FlightController, Mode

@@ -36,7 +36,7 @@ import math
 
 import numpy as np
 
-from companion.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_matrix
+from ibvs_common.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_matrix
 from sitl_plant.gps import enu_to_geodetic
 from sitl_plant.rigid_body import RigidBodyState
 

@@ -37,10 +37,10 @@ from contextlib import ExitStack
 
 import numpy as np
 
-from companion.health import StatusFile
-from companion.logs import OnceLog, reason_key
-from companion.mavlink_io import bad_data_reason, mavutil, open_link
-from companion.zenoh_session import open_session
+from ibvs_common.health import StatusFile
+from ibvs_common.logs import OnceLog, reason_key
+from ibvs_common.mavlink_io import bad_data_reason, mavutil, open_link
+from ibvs_common.zenoh_session import open_session
 from sitl_plant.ardupilot_json import FRAMES, wrench
 from sitl_plant.config import PlantConfig
 from sitl_plant.external_step import step_under

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.frames import quat_to_matrix
+from ibvs_common.frames import quat_to_matrix
 from sitl_plant.camera import PinholeCamera
 
 __all__ = ["RenderSettings", "Renderer"]

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import floats, turned
+from ibvs_common.frames import floats, turned
 
 __all__ = ["RigidBodyParams", "RigidBodyState", "step", "step_floats", "specific_force", "specific_force_floats", "energy"]
 

@@ -49,14 +49,14 @@ from contextlib import ExitStack
 
 import zenoh
 
-from companion import __version__, ros2_wire, topics
-from companion.health import StatusFile
-from companion.logs import add_verbosity_flags, configure_logging, level_of, log_event
-from companion.image_wire import CameraInfo, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
-from companion.ros2_node import Ros2Node
-from companion.signing import signing_of
-from companion.tomlconfig import ConfigError
-from companion.zenoh_session import open_session
+from ibvs_common import __version__, ros2_wire, topics
+from ibvs_common.health import StatusFile
+from ibvs_common.logs import add_verbosity_flags, configure_logging, level_of, log_event
+from ibvs_common.image_wire import CameraInfo, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
+from ibvs_common.ros2_node import Ros2Node
+from ibvs_common.signing import signing_of
+from ibvs_common.tomlconfig import ConfigError
+from ibvs_common.zenoh_session import open_session
 from sitl_plant.config import PlantConfig, load_plant_config, with_autopilot_rules
 from sitl_plant.mavlink_server import MavlinkServer
 from sitl_plant.plant import Plant
@@ -75,7 +75,7 @@ _REALTIME_MAX_LAG_S = 0.5
 
 class CameraPublisher:
     """Frames and intrinsics (this project's keys under ``<ns>/``, or a ROS 2 camera over
-    rmw_zenoh: :class:`~companion.camera_stream.CameraStream`), ground-truth pose, events, steps."""
+    rmw_zenoh: :class:`~ibvs_common.camera_stream.CameraStream`), ground-truth pose, events, steps."""
 
     def __init__(self, session: zenoh.Session, config: PlantConfig):
         ns = config.zenoh.namespace.strip("/")

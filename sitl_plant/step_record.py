@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from companion.frames import floats
+from ibvs_common.frames import floats
 from sitl_plant.flight_controller import AttitudeSetpoint, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.rigid_body import RigidBodyState
 

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.frames import quat_from_euler
-from companion.tomlconfig import build
+from ibvs_common.frames import quat_from_euler
+from ibvs_common.tomlconfig import build
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings

@@ -13,7 +13,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from companion.mavlink_io import open_link
+from ibvs_common.mavlink_io import open_link
 from ibvs_sitl.child_process import ChildProcess, free_port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -60,7 +60,7 @@ def wait_for(link, kind: str, timeout_s: float = 10.0, condition=lambda m: True)
 
 def pymavlink_peer(url: str, system: int, component: int, signing_key: bytes | None = None, link_id: int = 0):
     """A pymavlink link; with a key it signs and checks with pymavlink's own signing (a peer that
-    shares none of :mod:`companion.signing`), unsigned input refused."""
+    shares none of :mod:`ibvs_common.signing`), unsigned input refused."""
     link = open_link(url, system, component)
     if signing_key is not None:
         link.setup_signing(signing_key, sign_outgoing=True, link_id=link_id)
@@ -89,7 +89,7 @@ def forged_signed_packet(system: int, component: int, link_id: int = 0) -> bytes
     pymavlink's own signature check."""
     import os
 
-    from companion.mavlink_io import mavutil
+    from ibvs_common.mavlink_io import mavutil
 
     class Wire:
         data = b""
@@ -179,8 +179,8 @@ def plant_truth_and_frames(zenoh_port: int, namespace: str = "ibvs"):
     bytes), the lists filling as they arrive."""
     import json
 
-    from companion import topics
-    from companion.zenoh_session import open_session
+    from ibvs_common import topics
+    from ibvs_common.zenoh_session import open_session
 
     truth, frames = [], []
     with open_session("peer", connect=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.zenoh_session import open_session
+from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.orchestrator import Observer
 from tests.processes import ROOT, Process, free_port, free_tcp_port, gcs_link
 

@@ -7,10 +7,10 @@ import pytest
 
 from companion.config import load_companion_config
 from companion.gravity import ComplementaryGravity, gravity_from_attitude
-from companion.frames import quat_from_euler, quat_integrate
+from ibvs_common.frames import quat_from_euler, quat_integrate
 from companion.setpoints import OutputConfig, RateCommand, SetpointMapper, TorqueCommand
 from companion.supervisor import FailsafeConfig, StartupConfig, State, Supervisor
-from companion.tomlconfig import ConfigError
+from ibvs_common.tomlconfig import ConfigError
 from tests.conftest import ROOT
 
 

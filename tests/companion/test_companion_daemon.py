@@ -13,10 +13,10 @@ import time
 import numpy as np
 import pytest
 
-from companion.image_wire import CameraInfo, Frame, encode_frame
-from companion.frames import quat_enu_flu_to_ned_frd
-from companion.mavlink_io import load_signing_key, mavutil
-from companion.zenoh_session import open_session
+from ibvs_common.image_wire import CameraInfo, Frame, encode_frame
+from ibvs_common.frames import quat_enu_flu_to_ned_frd
+from ibvs_common.mavlink_io import load_signing_key, mavutil
+from ibvs_common.zenoh_session import open_session
 from sitl_plant.render import Renderer
 from tests.processes import forged_signed_packet, free_port, free_tcp_port, pymavlink_peer, running
 

@@ -10,7 +10,7 @@ import pytest
 
 from companion.config import TargetConfig
 from companion.detection import BlobDetector
-from companion.frames import quat_from_euler
+from ibvs_common.frames import quat_from_euler
 from companion.moments import point_features
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
 from sitl_plant.render import Renderer

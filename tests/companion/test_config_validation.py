@@ -7,7 +7,7 @@ import sys
 import pytest
 
 from companion.config import load_companion_config
-from companion.tomlconfig import ConfigError
+from ibvs_common.tomlconfig import ConfigError
 
 
 @pytest.mark.parametrize("table, line, says", [

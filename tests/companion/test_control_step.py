@@ -14,7 +14,7 @@ from companion.config import load_companion_config
 from companion.control_step import ControlStep, ImuSample
 from companion.daemon import Companion
 from companion.fcu_link import Attitude, BadInput, CommandAck, Heartbeat
-from companion.frames import quat_from_euler
+from ibvs_common.frames import quat_from_euler
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.vision import PointMeasurement, Rejected
 from ibvs_sitl.run_configs import companion_config_for
@@ -214,7 +214,7 @@ def test_the_heartbeat_timeout_stops_streaming_then_the_link_is_reopened_while_s
 
 
 def test_the_config_the_harness_writes_is_what_the_daemon_loads(tmp_path, config):
-    from companion.tomlconfig import to_toml
+    from ibvs_common.tomlconfig import to_toml
 
     path = tmp_path / "companion.toml"
     path.write_text(to_toml(config))
@@ -222,7 +222,7 @@ def test_the_config_the_harness_writes_is_what_the_daemon_loads(tmp_path, config
 
 
 def test_status_file_says_healthy_while_fresh_and_unhealthy_when_stale(tmp_path, monkeypatch):
-    from companion.health import StatusFile, main as health
+    from ibvs_common.health import StatusFile, main as health
 
     path = tmp_path / "status.json"
     assert health([str(path)]) == 1  # no file yet
@@ -231,7 +231,7 @@ def test_status_file_says_healthy_while_fresh_and_unhealthy_when_stale(tmp_path,
     import time as clock
 
     later = clock.time() + 10
-    monkeypatch.setattr("companion.health.time.time", lambda: later)
+    monkeypatch.setattr("ibvs_common.health.time.time", lambda: later)
     assert health([str(path), "--max-age", "5"]) == 1
 
 

@@ -8,7 +8,7 @@ import pytest
 from companion.controller import VirtualSpringGains, feature_error, virtual_spring_control
 from companion.jacobian import body_jacobian
 from companion.moments import Moments, features_from_moments, interaction_from_moments
-from companion.frames import gravity_direction, quat_from_euler, skew
+from ibvs_common.frames import gravity_direction, quat_from_euler, skew
 
 GAINS = VirtualSpringGains(mass_kg=0.9, k_v=(1.0, 1.0), k_spring=(100.0, 100.0, 100.0), gamma=1.5)
 M_G = 0.9 * 9.81

@@ -9,7 +9,7 @@ from importlib.metadata import requires
 
 import pytest
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from tests.processes import free_tcp_port, running
 
 pytestmark = pytest.mark.process

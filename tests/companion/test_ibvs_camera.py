@@ -16,13 +16,13 @@ import cv2
 import numpy as np
 import pytest
 
-from companion import ros2_wire
+from ibvs_common import ros2_wire
 from companion.calibration import CalibrationError, load_calibration
-from companion.camera_stream import CameraStream
+from ibvs_common.camera_stream import CameraStream
 from companion.config import load_companion_config
 from companion.daemon import Companion
-from companion.image_wire import camera_info_from_ros
-from companion.zenoh_session import open_session
+from ibvs_common.image_wire import camera_info_from_ros
+from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.closed_loop import simulate
 from sitl_plant.render import Renderer
 from tests.processes import free_tcp_port, running

@@ -5,7 +5,7 @@ import pytest
 
 from companion.jacobian import body_jacobian, camera_twist_transform
 from companion.moments import point_features, point_interaction_matrix, wrap_alpha
-from companion.frames import skew
+from ibvs_common.frames import skew
 
 REF_POINTS = np.array([[0.10, 0.07], [-0.05, 0.11], [-0.12, -0.04], [0.08, -0.09]])
 CAM_FROM_BODY = np.diag([1.0, -1.0, -1.0])

@@ -8,7 +8,7 @@ import pytest
 
 from companion.level import FeatureRateFilter, LevelSettings, gravity_aligned_points, level_features, leveling_rotation
 from companion.moments import point_features
-from companion.frames import gravity_direction, quat_from_axis_angle, quat_from_euler, quat_multiply
+from ibvs_common.frames import gravity_direction, quat_from_axis_angle, quat_from_euler, quat_multiply
 from ibvs_sitl.case import Pose, load_case
 from ibvs_sitl.closed_loop import simulate
 from tests.conftest import CASES
@@ -164,7 +164,7 @@ def test_the_bounded_spring_asks_eq_56_for_no_more_than_the_tilt_limit():
 def test_gravity_aligned_points_equal_the_matrix_form():
     """The plain-float bearings against ``C R_t C^T`` applied with numpy, tilted up to 0.6 rad; a
     bearing above the virtual horizon is NaN."""
-    from companion.frames import CAMERA_FROM_BODY
+    from ibvs_common.frames import CAMERA_FROM_BODY
 
     rng = np.random.default_rng(5)
     for _ in range(30):

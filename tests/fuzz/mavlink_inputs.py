@@ -6,7 +6,7 @@ import math
 
 from hypothesis import strategies as st
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 
 mav = mavutil.mavlink
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.camera_stream import CameraStream
-from companion.image_wire import MAX_FRAME_PIXELS, CameraInfo, FrameError, camera_info_from_ros, camera_info_to_ros
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import MAX_FRAME_PIXELS, CameraInfo, FrameError, camera_info_from_ros, camera_info_to_ros
 from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement, Rejected
 from companion.detection import BlobDetector
 from tests.fuzz.conftest import fuzz

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from ibvs_sitl.child_process import free_port
 from sitl_plant.config import load_plant_config
 from sitl_plant.mavlink_server import PARAMS, MavlinkServer

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from tests.processes import free_port, free_tcp_port, plant_args, running
 from tests.sitl_plant.test_plant_clients import _mavlogdump
 

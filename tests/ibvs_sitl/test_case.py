@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.tomlconfig import ConfigError
+from ibvs_common.tomlconfig import ConfigError
 from ibvs_sitl.case import load_case
 from tests.conftest import CASES
 

@@ -6,7 +6,7 @@ import time
 
 import numpy as np
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from tests.processes import Process, hello, wait_for
 from tests.sitl_run import errors_after_release, sitl
 

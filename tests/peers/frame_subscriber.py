@@ -11,12 +11,12 @@ import sys
 import threading
 import time
 
-from companion import ros2_wire
-from companion.camera_stream import CameraStream
+from ibvs_common import ros2_wire
+from ibvs_common.camera_stream import CameraStream
 from companion.detection import BlobDetector
-from companion.image_wire import FrameError
-from companion.ros2_node import subscription_key
-from companion.zenoh_session import open_session
+from ibvs_common.image_wire import FrameError
+from ibvs_common.ros2_node import subscription_key
+from ibvs_common.zenoh_session import open_session
 
 
 def main() -> int:

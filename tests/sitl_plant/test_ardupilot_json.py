@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.frames import quat_enu_flu_to_ned_frd
+from ibvs_common.frames import quat_enu_flu_to_ned_frd
 from ibvs_sitl.case import load_case
 from sitl_plant.ardupilot_json import PLUS, X, decode_servo_packet, rotor_thrusts, sensor_line, wrench
 from sitl_plant.mixer import Mixer

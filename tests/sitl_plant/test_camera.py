@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.frames import quat_from_euler
+from ibvs_common.frames import quat_from_euler
 from sitl_plant.camera import PinholeCamera
 
 CAM = PinholeCamera(fx_px=133.0, fy_px=133.0, cx_px=160.0, cy_px=120.0, width_px=320, height_px=240)

@@ -4,7 +4,7 @@
 import numpy as np
 import pytest
 
-from companion.frames import quat_from_euler
+from ibvs_common.frames import quat_from_euler
 from sitl_plant.config import load_plant_config
 from sitl_plant.flight_controller import AttitudeSetpoint, FlightController, Mode, RateSetpoint, TorqueSetpoint
 from sitl_plant.plant import Plant

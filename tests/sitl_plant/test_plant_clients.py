@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink_io import mavutil, open_link
+from ibvs_common.mavlink_io import mavutil, open_link
 from tests.processes import free_port, free_tcp_port, plant_args, running, wait_for
 
 pytestmark = pytest.mark.process

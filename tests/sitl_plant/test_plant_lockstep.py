@@ -13,7 +13,7 @@ import math
 import time
 from pathlib import Path
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from tests.processes import ROOT, free_port, free_tcp_port, gcs_link, hello, plant_args, running
 
 pytestmark = pytest.mark.process

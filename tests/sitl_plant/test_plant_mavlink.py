@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 from tests.processes import captured_packets, forged_signed_packet, free_port, free_tcp_port, gcs_link, hello, plant_args, running, wait_for
 
 pytestmark = pytest.mark.process
@@ -239,7 +239,7 @@ def test_signing_rejects_unsigned_wrongly_signed_and_forged_packets_and_one_forg
     key_file.write_text("correct horse battery staple")
     port = free_port()
     with running(plant_args(port, free_tcp_port(), "--signing-key", str(key_file))) as proc:
-        from companion.mavlink_io import load_signing_key
+        from ibvs_common.mavlink_io import load_signing_key
 
         good = gcs_link(port, system=250, signing_key=load_signing_key(key_file))
         hello(good)
@@ -269,7 +269,7 @@ def _no_ack(link, command, within_s=1.0) -> bool:
 
 
 def test_a_signed_packet_replayed_on_another_link_or_to_a_restarted_plant_is_refused(tmp_path):
-    from companion.mavlink_io import load_signing_key
+    from ibvs_common.mavlink_io import load_signing_key
 
     key_file = tmp_path / "key"
     key_file.write_text("another passphrase")
@@ -304,7 +304,7 @@ def test_mavlink_frd_ned_telemetry_converts_back_to_the_ground_truth(plant):
     """ATTITUDE_QUATERNION / LOCAL_POSITION_NED through companion.mavlink_frames = the case's start pose."""
     import numpy as np
 
-    from companion.frames import ned_to_enu, quat_ned_frd_to_enu_flu
+    from ibvs_common.frames import ned_to_enu, quat_ned_frd_to_enu_flu
     from ibvs_sitl.case import load_case
 
     link, _ = plant

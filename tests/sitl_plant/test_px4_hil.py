@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.frames import quat_enu_flu_to_ned_frd, quat_from_euler
+from ibvs_common.frames import quat_enu_flu_to_ned_frd, quat_from_euler
 from ibvs_sitl.case import load_case
 from sitl_plant.ardupilot_json import PLUS, wrench
 from sitl_plant.config import GpsSettings

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from companion.detection import BlobDetector
-from companion.frames import quat_from_euler
+from ibvs_common.frames import quat_from_euler
 from sitl_plant.render import Renderer, RenderSettings
 
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.frames import quat_from_euler, quat_to_matrix, tilt_of
+from ibvs_common.frames import quat_from_euler, quat_to_matrix, tilt_of
 from sitl_plant.imu import Imu, ImuNoise
 from sitl_plant.mixer import Mixer, RotorLimits
 from sitl_plant.rigid_body import RigidBodyParams, RigidBodyState, energy, specific_force, step
@@ -141,7 +141,7 @@ def test_imu_noise_is_seeded_and_unbiased_without_bias():
 
 
 def test_gravity_direction_matches_rotation_matrix():
-    from companion.frames import gravity_direction
+    from ibvs_common.frames import gravity_direction
 
     q = quat_from_euler(0.3, -0.4, 1.0)
     np.testing.assert_allclose(gravity_direction(q), quat_to_matrix(q).T @ [0, 0, -1.0], atol=1e-15)
@@ -189,7 +189,7 @@ def _numpy_reference_step(state, params, thrust, torque, dt):
     inertia = np.asarray(params.inertia_kg_m2)
     w = state.omega_rad_s
     omega = implicit(w + dt * (np.asarray(torque) - np.cross(w, inertia * w)) / inertia, dt * params.d2_kg_m2 / inertia)
-    from companion.frames import quat_integrate
+    from ibvs_common.frames import quat_integrate
 
     return position, velocity, quat_integrate(state.quat, 0.5 * (w + omega), dt), omega
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.frames import quat_from_euler, quat_multiply, quat_to_matrix
+from ibvs_common.frames import quat_from_euler, quat_multiply, quat_to_matrix
 from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.render import Renderer

@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from companion import topics
-from companion.zenoh_session import open_session
+from ibvs_common import topics
+from ibvs_common.zenoh_session import open_session
 from tests.processes import free_port, free_tcp_port, running
 
 pytestmark = pytest.mark.process

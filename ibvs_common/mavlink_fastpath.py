@@ -22,7 +22,7 @@ in order, as a loop over ``link.recv_msg()`` would:
   gives what it would give for the whole datagram.
 
 Links that are not UDP, that verify signatures, or whose pymavlink buffer holds part of a
-frame are read with ``recv_msg()`` as before. ``tests/companion/test_mavlink_fastpath.py``
+frame are read with ``recv_msg()`` as before. ``tests/ibvs_common/test_mavlink_fastpath.py``
 checks the result field for field against pymavlink on every hot message.
 """
 
@@ -31,7 +31,7 @@ from __future__ import annotations
 import struct
 from typing import Iterator
 
-from companion.mavlink_io import mavutil
+from ibvs_common.mavlink_io import mavutil
 
 __all__ = ["HOT", "FastMessage", "messages", "decode_frame", "send"]
 

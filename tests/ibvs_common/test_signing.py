@@ -1,8 +1,8 @@
-"""MAVLink 2 signing (companion.signing) against pymavlink's own signer: forged, replayed, unsigned.
+"""MAVLink 2 signing (ibvs_common.signing) against pymavlink's own signer: forged, replayed, unsigned.
 
 The packets are made by pymavlink's MAVLink encoder with its own signing (a signer that shares no
-code with companion.signing); they are fed to a receiving pymavlink parser whose verification is
-companion.signing's, exactly as a link of either process receives them.
+code with ibvs_common.signing); they are fed to a receiving pymavlink parser whose verification is
+ibvs_common.signing's, exactly as a link of either process receives them.
 """
 
 import os
@@ -12,7 +12,7 @@ import pytest
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common  # noqa: E402
 
-from companion.signing import EPOCH_2015_S, NEW_STREAM_WINDOW_TICKS, TICKS_PER_S, Signing  # noqa: E402
+from ibvs_common.signing import EPOCH_2015_S, NEW_STREAM_WINDOW_TICKS, TICKS_PER_S, Signing  # noqa: E402
 
 KEY = bytes(range(32))
 

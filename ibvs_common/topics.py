@@ -2,8 +2,8 @@
 
 | key | payload | publisher |
 |---|---|---|
-| ``<ns>/camera/image`` | a frame (:mod:`companion.image_wire`: raw, JPEG or ROS 2 CDR) | plant / camera |
-| ``<ns>/camera/info`` | intrinsics, JSON (:class:`companion.image_wire.CameraInfo`) | plant / camera |
+| ``<ns>/camera/image`` | a frame (:mod:`ibvs_common.image_wire`: raw, JPEG or ROS 2 CDR) | plant / camera |
+| ``<ns>/camera/info`` | intrinsics, JSON (:class:`ibvs_common.image_wire.CameraInfo`) | plant / camera |
 | ``<ns>/companion/features`` | JSON per frame: ``stamp_ns`` and ``s``, ``points`` or ``rejected`` | companion |
 | ``<ns>/truth/pose`` | JSON ground truth, 50 Hz sim time | plant |
 | ``<ns>/plant/events`` | JSON ``{time_us, text}`` of every STATUSTEXT | plant |

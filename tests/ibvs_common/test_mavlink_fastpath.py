@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from companion import mavlink_fastpath
-from companion.mavlink_io import mavutil, open_link
+from ibvs_common import mavlink_fastpath
+from ibvs_common.mavlink_io import mavutil, open_link
 
 mav = mavutil.mavlink
 _INT_RANGES = {"uint8_t": (0, 255), "uint16_t": (0, 65535), "uint32_t": (0, 2**32 - 1), "uint64_t": (0, 2**64 - 1),

@@ -2,7 +2,7 @@
 
 ``ibvs-companion --status-file F`` and ``sitl-plant --status-file F`` write
 ``{"wall_time": unix s, "process": ..., "state": ...}`` about once a second
-(atomically: a temporary file renamed over ``F``). ``python -m companion.health
+(atomically: a temporary file renamed over ``F``). ``python -m ibvs_common.health
 F --max-age 5`` exits 0 when ``F`` was written within 5 s, 1 otherwise (with
 the reason on stderr): a daemon whose loop has stopped turns unhealthy even if
 its process lives on.
@@ -43,7 +43,7 @@ class StatusFile:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m companion.health", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m ibvs_common.health", description=__doc__.split("\n\n")[0])
     parser.add_argument("status_file")
     parser.add_argument("--max-age", type=float, default=5.0, help="seconds (default 5)")
     args = parser.parse_args(argv)

@@ -20,14 +20,14 @@ import numpy as np
 import pytest
 import xxhash
 
-from companion import ros2_wire
-from companion.camera_stream import CameraStream
-from companion.image_wire import (CameraInfo, FrameError, camera_info_from_ros, camera_info_to_ros, decode_ros_image,
+from ibvs_common import ros2_wire
+from ibvs_common.camera_stream import CameraStream
+from ibvs_common.image_wire import (CameraInfo, FrameError, camera_info_from_ros, camera_info_to_ros, decode_ros_image,
                                   encode_ros_image)
-from companion.ros2_node import Ros2Node
-from companion.ros2_wire import (DEFAULT_QOS, QoS, Attachment, dds_type_name, endpoint_token, entity_gid, node_token,
+from ibvs_common.ros2_node import Ros2Node
+from ibvs_common.ros2_wire import (DEFAULT_QOS, QoS, Attachment, dds_type_name, endpoint_token, entity_gid, node_token,
                                  topic_key, type_hash)
-from companion.zenoh_session import open_session
+from ibvs_common.zenoh_session import open_session
 from tests.processes import free_tcp_port
 
 GOLDEN_RIHS01 = {

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from companion.image_wire import CameraInfo, Frame, FrameError, decode_frame, encode_frame
+from ibvs_common.image_wire import CameraInfo, Frame, FrameError, decode_frame, encode_frame
 
 
 @pytest.fixture

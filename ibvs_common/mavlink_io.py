@@ -68,7 +68,7 @@ def _lean_post_message(link, msg) -> None:
 
 
 def open_link(url: str, source_system: int, source_component: int, signing=None):
-    """A pymavlink ``mavfile`` for ``url``; with a :class:`companion.signing.Signing`, outgoing
+    """A pymavlink ``mavfile`` for ``url``; with a :class:`ibvs_common.signing.Signing`, outgoing
     messages are signed and unsigned or wrongly signed incoming ones are refused (they surface as
     BAD_DATA "REASON: signature refused")."""
     link = mavutil.mavlink_connection(

@@ -20,8 +20,8 @@ from sensor_msgs.msg import CameraInfo as RosCameraInfo  # noqa: E402
 from sensor_msgs.msg import CompressedImage as RosCompressedImage  # noqa: E402
 from sensor_msgs.msg import Image as RosImage  # noqa: E402
 
-from companion import ros2_wire  # noqa: E402
-from companion.image_wire import CameraInfo, camera_info_from_ros, camera_info_to_ros, decode_ros_image, encode_ros_image  # noqa: E402
+from ibvs_common import ros2_wire  # noqa: E402
+from ibvs_common.image_wire import CameraInfo, camera_info_from_ros, camera_info_to_ros, decode_ros_image, encode_ros_image  # noqa: E402
 
 PEER = Path(__file__).resolve().parent.parent / "peers" / "rclpy_type_hashes.py"
 

@@ -11,7 +11,7 @@
     16     8     stamp_ns: sim time of exposure (ns since plant start)
     24     8     seq: frame sequence number (0, 1, 2, ...)
 
-``ros2``: ROS 2 messages as rmw_zenoh carries them (:mod:`companion.ros2_wire` has the keys
+``ros2``: ROS 2 messages as rmw_zenoh carries them (:mod:`ibvs_common.ros2_wire` has the keys
 and the attachment): a ``sensor_msgs/msg/Image`` in CDR, its ``encoding`` one of
 :data:`ROS_PIXEL_FORMATS` (what usb_cam, v4l2_camera and camera_ros publish), or a
 ``sensor_msgs/msg/CompressedImage`` (JPEG or PNG). Either is turned into mono8 with OpenCV;
@@ -40,7 +40,7 @@ os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(MAX_FRAME_PIXELS))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from companion import ros2_wire  # noqa: E402
+from ibvs_common import ros2_wire  # noqa: E402
 
 __all__ = ["Frame", "FrameError", "CameraInfo", "ENCODINGS", "ROS_PIXEL_FORMATS", "ROS_COMPRESSED_FORMATS", "MAX_FRAME_PIXELS",
            "encode_frame", "decode_frame", "encode_ros_image", "decode_ros_image", "camera_info_to_ros", "camera_info_from_ros"]

@@ -38,11 +38,11 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from companion.mavlink_io import load_signing_key, mavutil
+from ibvs_common.mavlink_io import load_signing_key, mavutil
 
 __all__ = ["Signing", "signing_of", "default_state_file", "TICKS_PER_S", "EPOCH_2015_S"]
 
-log = logging.getLogger("companion.signing")
+log = logging.getLogger("ibvs_common.signing")
 mav = mavutil.mavlink
 TICKS_PER_S = 100_000
 """Signing timestamps count 10 us ticks."""

@@ -3,10 +3,10 @@
 Two families, one interface (:class:`CameraStream`):
 
 * this project's keys: ``<ns>/camera/image`` (``raw`` or ``jpeg`` frames) and ``<ns>/camera/info``
-  (JSON intrinsics), :mod:`companion.topics`;
+  (JSON intrinsics), :mod:`ibvs_common.topics`;
 * a ROS 2 camera over rmw_zenoh (``ros2``): an image topic such as ``/camera/image_raw``
   (``sensor_msgs/msg/Image``) or ``/camera/image_raw/compressed`` (``CompressedImage``) and
-  its ``camera_info`` topic (``sensor_msgs/msg/CameraInfo``), :mod:`companion.ros2_wire`.
+  its ``camera_info`` topic (``sensor_msgs/msg/CameraInfo``), :mod:`ibvs_common.ros2_wire`.
 
 Both sides of a stream (the plant or ``ibvs-camera`` publishing, the companion subscribing) build
 it from the same settings, so the keys cannot drift apart.
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion import ros2_wire, topics
-from companion.image_wire import (ROS_COMPRESSED_FORMATS, CameraInfo, Frame, camera_info_from_ros, camera_info_to_ros,
+from ibvs_common import ros2_wire, topics
+from ibvs_common.image_wire import (ROS_COMPRESSED_FORMATS, CameraInfo, Frame, camera_info_from_ros, camera_info_to_ros,
                                   decode_frame, decode_ros_image, encode_frame, encode_ros_image)
 
 __all__ = ["CameraStream"]
@@ -62,7 +62,7 @@ class CameraStream:
         return ros2_wire.image_type_of_topic(self.image)
 
     def decode(self, payload: bytes) -> Frame:
-        """A mono8 frame of ``payload``; :class:`~companion.image_wire.FrameError` with the reason."""
+        """A mono8 frame of ``payload``; :class:`~ibvs_common.image_wire.FrameError` with the reason."""
         if self.encoding == "ros2":
             return decode_ros_image(payload, self.image_type)
         return decode_frame(payload, self.encoding)

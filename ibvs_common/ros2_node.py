@@ -2,7 +2,7 @@
 
 The node and each of its publishers and subscriptions hold a liveliness token, so ``ros2 node
 list`` and ``ros2 topic list -v`` (with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp``) show them. Every
-published sample carries rmw_zenoh's attachment. The formats are in :mod:`companion.ros2_wire`.
+published sample carries rmw_zenoh's attachment. The formats are in :mod:`ibvs_common.ros2_wire`.
 
 Subscriptions match any type hash (``*``): a Humble publisher (``TypeHashNotSupported``) and a
 Jazzy or newer one (``RIHS01_...``) both reach them.
@@ -16,8 +16,8 @@ from typing import Callable
 
 import zenoh
 
-from companion import ros2_wire
-from companion.ros2_wire import Attachment, QoS, SENSOR_DATA_QOS
+from ibvs_common import ros2_wire
+from ibvs_common.ros2_wire import Attachment, QoS, SENSOR_DATA_QOS
 
 __all__ = ["Ros2Node", "Ros2Publisher", "subscription_key"]
 

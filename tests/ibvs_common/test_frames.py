@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from companion.frames import (enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, ned_to_enu,
+from ibvs_common.frames import (enu_to_ned, euler_ned_frd, flu_to_frd, frd_to_flu, ned_to_enu,
                                       quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu)
-from companion.frames import quat_from_euler, quat_multiply, quat_to_matrix
+from ibvs_common.frames import quat_from_euler, quat_multiply, quat_to_matrix
 
 T_NED_ENU = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1.0]])
 F_FRD_FLU = np.diag([1.0, -1.0, -1.0])
