@@ -202,3 +202,17 @@ def messages(link) -> Iterator:
         if link.first_byte:
             link.auto_mavlink_version(data)
         yield from _datagram_messages(link, bytes(data))
+
+
+_FAST_SEND = {"attitude_quaternion_send": mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "highres_imu_send": mav.MAVLINK_MSG_ID_HIGHRES_IMU,
+              "camera_trigger_send": mav.MAVLINK_MSG_ID_CAMERA_TRIGGER}
+
+
+def send_named(link, method: str, args: tuple) -> None:
+    """pymavlink's ``link.mav.<method>(*args)``; the lockstep exchange's own messages
+    (ATTITUDE_QUATERNION, HIGHRES_IMU, CAMERA_TRIGGER) through :func:`send` (the same bytes)."""
+    msg_id = _FAST_SEND.get(method)
+    if msg_id is None:
+        getattr(link.mav, method)(*args)
+    else:
+        send(link, msg_id, *args)

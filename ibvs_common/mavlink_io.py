@@ -18,13 +18,14 @@ import socket
 import string
 import struct
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason"]
+__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason", "one_write_per_link"]
 
 MAVLINK_DIALECT = "common"
 
@@ -90,6 +91,27 @@ def open_link(url: str, source_system: int, source_component: int, signing=None)
 _BAD_DATA_KINDS = (("signature refused", None), ("invalid signature", "bad signature"), ("crc", "bad CRC"),
                    ("prefix", "bad prefix"), ("length", "bad length"), ("incompat_flags", "bad incompat flags"),
                    ("unpack", "unpackable packet"), ("instantiate", "unpackable packet"), ("unknown", "unknown message"))
+
+
+@contextmanager
+def one_write_per_link(conns):
+    """What is sent on each pymavlink connection of ``conns`` inside goes out as one write per
+    connection: on UDP one datagram per step, as PX4's and ArduPilot's MAVLink modules pack theirs
+    (a receiver parses the packets of a datagram in order), so a lockstep step wakes its peer once,
+    not once per packet. Both pymavlink's ``send()`` and the fast path end in ``conn.write(packet)``;
+    inside, that write collects instead."""
+    pending = []
+    for conn in conns:
+        chunks: list[bytes] = []
+        conn.write = chunks.append
+        pending.append((conn, chunks))
+    try:
+        yield
+    finally:
+        for conn, chunks in pending:
+            del conn.write  # the class's own write again
+            if chunks:
+                conn.write(b"".join(chunks))
 
 
 def bad_data_reason(text: str) -> str:

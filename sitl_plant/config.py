@@ -25,6 +25,7 @@ from ibvs_common.tomlconfig import ConfigError, build, load_toml, load_toml_with
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.flight_controller import FcParams
 from sitl_plant.imu import ImuNoise
+from sitl_plant.personality import personality_of
 from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
@@ -134,7 +135,7 @@ class ZenohSettings:
 class MavlinkSettings:
     """pymavlink connection strings and an optional signing key file.
 
-    ``autopilot``: the flight stack the plant plays (:mod:`sitl_plant.mavlink_server`): ``px4``
+    ``autopilot``: the flight stack the plant plays (:mod:`sitl_plant.personality`): ``px4``
     or ``ardupilot`` (ArduCopter's heartbeat, modes, GUIDED_NOGPS rules and stream requests).
     ``urls``: onboard links (the companion), telemetry at ``[telemetry]`` rates; ``gcs_urls``:
     ground-station links at ``[gcs_telemetry]`` rates. The defaults are PX4 SITL's: the onboard
@@ -230,11 +231,10 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
 def with_autopilot_rules(config: PlantConfig) -> PlantConfig:
     """``config`` with its flight controller following the played stack's offboard rules: for
     ``ardupilot``, GUIDED_NOGPS needs no stream and a 3 s target loss (GUID_TIMEOUT) holds level."""
-    if config.mavlink.autopilot != "ardupilot":
+    rules = personality_of(config.mavlink.autopilot).fc_rules
+    if not rules:
         return config
-    fc = dataclasses.replace(config.flight_controller, offboard_needs_stream=False, offboard_loss_action="level",
-                             offboard_loss_timeout_s=3.0)
-    return dataclasses.replace(config, flight_controller=fc)
+    return dataclasses.replace(config, flight_controller=dataclasses.replace(config.flight_controller, **rules))
 
 
 def with_world(config: PlantConfig, world: World, scenario: Scenario) -> PlantConfig:
