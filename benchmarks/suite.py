@@ -134,7 +134,7 @@ def step_rows(unit_us: float) -> list[tuple]:
     case = load_case(CASE1)
     control = ControlStep(companion_config_for(case))
     for _ in range(5):
-        control.supervisor.on_fcu_heartbeat(0.0, True, True)
+        control.on_heartbeat(0.0, True, True)
     camera = case.camera
     pixels = camera.observe(case.landmarks.array, np.array([0.05, 0.0, 0.6]), case.goal.quat, 0.0, None)
     points = camera.to_normalized(pixels)
@@ -144,7 +144,7 @@ def step_rows(unit_us: float) -> list[tuple]:
     def control_step():
         k[0] += 1
         t_us = 1000 * k[0]
-        control.supervisor.on_fcu_heartbeat(t_us * 1e-6, True, True)
+        control.on_heartbeat(t_us * 1e-6, True, True)
         control.step(ImuSample(t_us, gyro, accel), quat, PointMeasurement(points, t_us * 1000), False, k[0] // 33)
 
     plant = Plant(plant_config_for(case))

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import time
 
@@ -33,6 +32,7 @@ from companion.calibration import CalibrationError, load_calibration
 from ibvs_common.camera_stream import CameraStream
 from ibvs_common.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS, FrameError
 from ibvs_common.logs import OnceLog, add_verbosity_flags, configure_logging, level_of, log_event
+from ibvs_common.process import StopFlag, install_signals
 from ibvs_common.ros2_node import Ros2Node
 from companion.video_source import SourceError, VideoSource
 from ibvs_common.zenoh_session import open_session
@@ -94,9 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     source = VideoSource(args.source, args.loop)
     fps = args.fps if args.fps is not None else (source.fps() or 30.0)
     period_s = 0.0 if source.live or fps <= 0 else 1.0 / fps
-    stop = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.append(True))
+    stop = StopFlag()
+    install_signals(stop, log, "the camera has no reloadable settings; restart it to apply new ones")
     try:
         session = open_session(args.zenoh_mode, args.zenoh_listen, args.zenoh_connect)
     except Exception as exc:
@@ -116,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         start_ns = time.monotonic_ns()
         next_s = time.monotonic()
         for raw in source.frames():
-            if stop or (args.count and sent >= args.count):
+            if stop.requested or (args.count and sent >= args.count):
                 break
             stamp_ns = time.monotonic_ns() - start_ns
             image = _eight_bit(raw)

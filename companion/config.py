@@ -21,7 +21,9 @@ from companion.controller import VirtualSpringGains
 from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
 from ibvs_common.camera_stream import CameraStream
-from ibvs_common.image_wire import ENCODINGS
+from ibvs_common.camera_stream import check_stream_settings
+from ibvs_common.intrinsics import CameraIntrinsics
+from ibvs_common.process import flag_overrides
 from companion.level import LevelSettings
 from ibvs_common.mavlink_url import check_url
 from companion.setpoints import OutputConfig
@@ -91,10 +93,7 @@ class ZenohConfig:
     ros2_domain_id: int = 0
 
     def __post_init__(self) -> None:
-        if self.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {ENCODINGS}")
-        if not 0 <= self.ros2_domain_id <= 232:
-            raise ValueError("ros2_domain_id must be in 0-232 (ROS_DOMAIN_ID)")
+        check_stream_settings(self.encoding, self.ros2_domain_id)
         self.camera_stream  # a bad ROS topic name is a config error
 
     @property
@@ -105,28 +104,20 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
-class CameraConfig:
-    """Intrinsics (px) and plumb-bob distortion; ``source = "topic"`` takes them from ``<ns>/camera/info``."""
+class CameraConfig(CameraIntrinsics):
+    """Intrinsics (px, :class:`~ibvs_common.intrinsics.CameraIntrinsics`), plumb-bob distortion
+    and the mounting offset (m, body FLU); ``source = "topic"`` takes them from ``<ns>/camera/info``."""
 
     source: Literal["config", "topic"] = "config"
-    fx_px: float = 133.0
-    fy_px: float = 133.0
-    cx_px: float = 160.0
-    cy_px: float = 120.0
-    width_px: int = 320
-    height_px: int = 240
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     offset_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.source not in ("config", "topic"):
             raise ValueError("source must be config or topic")
-        if not all(math.isfinite(v) and v > 0 for v in (self.fx_px, self.fy_px)):
-            raise ValueError("fx_px and fy_px must be finite and > 0")
-        if self.width_px < 1 or self.height_px < 1:
-            raise ValueError("width_px and height_px must be >= 1")
-        if not all(map(math.isfinite, (self.cx_px, self.cy_px, *self.distortion, *self.offset_flu_m))):
-            raise ValueError("cx_px, cy_px, distortion and offset_flu_m must be finite")
+        if not all(map(math.isfinite, (*self.distortion, *self.offset_flu_m))):
+            raise ValueError("distortion and offset_flu_m must be finite")
 
 
 @dataclass(frozen=True)
@@ -151,20 +142,21 @@ class ClockConfig:
     its CAMERA_TRIGGER announced, so a lockstep SITL run is deterministic. ``frame_stamps``: the
     camera stamps frames in the flight controller's clock (``fcu``, as sitl-plant does: the feature
     age is IMU time - exposure) or in another clock (``receipt``: age from when the step saw it).
-    ``control_rate_hz``: setpoints at most this often (Hz, FC clock; 0: one per IMU sample). The
-    streams are asked at it (unless ``[mavlink] stream_interval_us`` says otherwise), and samples
-    that come faster are not answered, except in lockstep, where every sample is."""
+    ``control_rate_hz``: setpoints at most this often (Hz, FC clock; ``inf``, the default: no cap,
+    one per IMU sample at whatever rate the FC streams). A finite rate is also the rate the streams
+    are asked at (unless ``[mavlink] stream_interval_us`` says otherwise); samples that come faster
+    are not answered, except in lockstep, where every sample is."""
 
     lockstep: bool = False
     frame_wait_s: float = 0.5
     frame_stamps: Literal["fcu", "receipt"] = "fcu"
-    control_rate_hz: float = 0.0
+    control_rate_hz: float = math.inf
 
     def __post_init__(self) -> None:
         if self.frame_stamps not in ("fcu", "receipt"):
             raise ValueError("frame_stamps must be fcu or receipt")
-        if not (self.control_rate_hz == 0 or 1 <= self.control_rate_hz <= 10_000):
-            raise ValueError("control_rate_hz must be 0 (every IMU sample) or 1-10000 Hz")
+        if not (1 <= self.control_rate_hz <= 10_000 or self.control_rate_hz == math.inf):
+            raise ValueError("control_rate_hz must be 1-10000 Hz, or inf (no cap: every IMU sample)")
 
 
 @dataclass(frozen=True)
@@ -207,8 +199,8 @@ def _merged_tables(path: str | Path | None, environ: dict[str, str], overrides: 
         if table is None:
             raise ConfigError(f"environment variable {key}: no table {rest.split('_')[0]!r}")
         tables[table][rest[len(table) + 1:]] = _env_value(text)
-    for table, values in overrides.items():
-        tables[table].update({k: v for k, v in values.items() if v is not None})
+    for table, values in flag_overrides(overrides).items():
+        tables[table].update(values)
     return tables
 
 

@@ -45,7 +45,7 @@ from companion.level import (ErrorIntegral, FeatureRateFilter, bounded_error, da
                              level_features, level_height, level_jacobian)
 from companion.moments import DegeneratePointSet, Moments, features_from_moments, interaction_from_moments
 from companion.setpoints import RateCommand, SetpointMapper, TorqueCommand
-from companion.supervisor import Supervisor
+from companion.supervisor import Output, Request, State, Supervisor
 from companion.vertical_speed import VerticalSpeed, hold_thrust_n
 from companion.vision import PointMeasurement
 
@@ -79,16 +79,15 @@ class FrameFeatures:
 class StepResult:
     """What one step decided.
 
-    ``output`` is ``none``, ``control`` or ``hold``; ``command`` the setpoint to
-    send (None: send nothing); ``requests`` what to ask the FC (offboard, arm,
-    land); ``transitions`` the supervisor's (from, to, why) since the last step;
-    ``new_features`` the features of a frame used for the first time;
+    ``output`` what it sends; ``command`` the setpoint to send (None: send nothing);
+    ``requests`` what to ask the FC; ``transitions`` the state machine's (from, to, why) since the
+    last step; ``new_features`` the features of a frame used for the first time;
     ``problem`` a (key, reason) to count and log once.
     """
 
-    output: str
+    output: Output
     command: RateCommand | TorqueCommand | None = None
-    requests: tuple[str, ...] = ()
+    requests: tuple[Request, ...] = ()
     transitions: tuple[tuple[str, str, str], ...] = ()
     new_features: FrameFeatures | None = None
     problem: tuple[str, str] | None = None
@@ -106,17 +105,16 @@ class _View:
 
 @dataclass
 class ControlStep:
-    """The control step of one companion; ``supervisor`` also takes heartbeats and ACKs from the shell."""
+    """The control step of one companion. The shell feeds it the flight controller's events
+    (``on_*``) and IMU samples (:meth:`step`); its state machine and setpoint mapping are its own."""
 
     config: CompanionConfig
-    supervisor: Supervisor = field(init=False)
-    mapper: SetpointMapper = field(init=False)
     counts: Counter = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
         c = self.config
-        self.supervisor = Supervisor(c.startup, c.failsafe)
-        self.mapper = SetpointMapper(c.output)
+        self._supervisor = Supervisor(c.startup, c.failsafe)
+        self._mapper = SetpointMapper(c.output)
         self.s_star = np.array(c.target.s_star, dtype=float)
         self._offset = np.array(c.camera.offset_flu_m, dtype=float)
         self._gravity_filter = ComplementaryGravity(c.gravity.accel_gain_1_s)
@@ -196,6 +194,55 @@ class ControlStep:
         since = self._view.stamp_us if self.config.clock.frame_stamps == "fcu" else self._view.seen_us
         return (now_us - since) * 1e-6
 
+    # ---- the flight controller's events (times: wall s, monotonic) ------------------------------
+    @property
+    def state(self) -> State:
+        """The start-up and failsafe state (:mod:`companion.supervisor`)."""
+        return self._supervisor.state
+
+    @property
+    def slow_link(self) -> bool:
+        """The newest loop-latency measurement is above ``failsafe.max_loop_latency_s``."""
+        return self._supervisor.slow_link
+
+    @property
+    def last_heartbeat_wall_s(self) -> float | None:
+        return self._supervisor.last_heartbeat_wall_s
+
+    @property
+    def saturations(self) -> tuple[int, int]:
+        """Setpoints whose thrust, and whose torque, the mapping had to clip."""
+        return self._mapper.thrust_saturations, self._mapper.torque_saturations
+
+    def on_fcu_input(self, wall_s: float) -> None:
+        """Any valid message from the FCU arrived."""
+        self._supervisor.on_fcu_input(wall_s)
+
+    def on_heartbeat(self, wall_s: float, offboard: bool | None, armed: bool | None) -> None:
+        """A heartbeat: whether it shows the offboard mode and armed (None: unknown)."""
+        self._supervisor.on_fcu_heartbeat(wall_s, offboard, armed, self.fc_time_s)
+
+    def on_ack(self, request: Request, accepted: bool) -> None:
+        self._supervisor.on_ack(request, accepted)
+
+    def on_loop_latency(self, latency_s: float) -> bool:
+        """A loop-latency measurement (s, FC clock); True if it moved the link across the bound."""
+        if self.fc_time_s is None:
+            return False
+        was_slow = self._supervisor.slow_link
+        self._supervisor.on_loop_latency(latency_s, self.fc_time_s)
+        return self._supervisor.slow_link != was_slow
+
+    def check_fcu(self, wall_s: float) -> tuple[tuple[str, str, str], ...]:
+        """The FCU timeout (wall and FC clocks); the transitions it caused."""
+        self._supervisor.check_fcu(wall_s, self.fc_time_s)
+        return tuple(self._supervisor.drain_transitions())
+
+    def stop(self) -> tuple[tuple[Request, ...], tuple[tuple[str, str, str], ...]]:
+        """The daemon stops: what to ask the FC (LAND if flying) and the transitions."""
+        requests = self._supervisor.stop()
+        return requests, tuple(self._supervisor.drain_transitions())
+
     # ---- the step -------------------------------------------------------------------------
     def step(self, imu: ImuSample, attitude_q_enu_flu: np.ndarray | None, latest: PointMeasurement | None,
              frame_rejected: bool, version: int) -> StepResult:
@@ -206,7 +253,7 @@ class ControlStep:
             self._rates.reset()
             self._vertical.reset()
             self._integral.reset()
-            self.supervisor.on_fcu_restart()
+            self._supervisor.on_fcu_restart()
         if self._last_imu_us is None or t_us < self._last_imu_us:
             dt = _DEFAULT_DT_S
         else:  # a repeated sample (the same stamp) advances nothing
@@ -220,16 +267,16 @@ class ControlStep:
             self._version_seen = version
             self._rejected = False
             new_features, problem = self._take_frame(latest, y, t_us)
-        decision = self.supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
-        if decision.output != "control":  # the target is lost (or not yet found): what was integrated is stale
+        decision = self._supervisor.tick(t_us * 1e-6, self._age_s(t_us), frame_rejected or self._rejected)
+        if decision.output is not Output.CONTROL:  # the target is lost (or not yet found): what was integrated is stale
             self._integral.reset()
         command = None
-        if decision.output != "none":
+        if decision.output is not Output.NONE:
             command, problem = self._command(decision.output, imu, y, problem, attitude_q_enu_flu)
-        return StepResult(decision.output, command, decision.requests, tuple(self.supervisor.drain_transitions()),
+        return StepResult(decision.output, command, decision.requests, tuple(self._supervisor.drain_transitions()),
                           new_features, problem)
 
-    def _command(self, output: str, imu: ImuSample, y: np.ndarray | None, problem: tuple[str, str] | None,
+    def _command(self, output: Output, imu: ImuSample, y: np.ndarray | None, problem: tuple[str, str] | None,
                  attitude_q: np.ndarray | None = None) -> tuple[RateCommand | TorqueCommand | None, tuple[str, str] | None]:
         """Eq. 56 on the newest view (``hold``: on ``s*``), mapped to a setpoint; or None and why not."""
         if y is None or self._view is None:
@@ -237,15 +284,15 @@ class ControlStep:
         s, P = self._view.s, self._view.jacobian
         if self.config.level.enabled:
             P = level_jacobian(P, y)
-        if output == "hold":
+        if output is Output.HOLD:
             s = self.s_star
         gyro = tuple(floats(imu.gyro_flu_rad_s))  # plain floats on to eq. 56 and the mapping
         out = virtual_spring_control(s, P, self.s_star, y, gyro, self.config.controller)
-        if output == "hold":  # brake the vertical speed the frames left us with
+        if output is Output.HOLD:  # brake the vertical speed the frames left us with
             out = replace(out, thrust_n=hold_thrust_n(out.thrust_n, self._vertical.up_m_s,
                                                       self.config.failsafe.hold_vertical_damping_1_s,
                                                       self.config.controller.gravity_m_s2))
         if not all(map(math.isfinite, (out.thrust_n, *out.torque_nm.tolist(), *gyro))):
             return None, ("nan_output", "non-finite controller input or output: nothing sent")
-        self.counts[f"output_{output}"] += 1
-        return self.mapper.map(out.thrust_n, out.torque_nm, gyro, attitude_q), problem
+        self.counts[f"output_{output.value}"] += 1
+        return self._mapper.map(out.thrust_n, out.torque_nm, gyro, attitude_q), problem

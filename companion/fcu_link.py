@@ -48,9 +48,11 @@ from ibvs_common.frames import quat_ned_frd_to_enu_flu
 from ibvs_common import mavlink_fastpath
 from ibvs_common.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
 from companion.setpoints import RateCommand, TorqueCommand
+from companion.supervisor import Request
 from ibvs_common.signing import signing_of
 
-__all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "LoopLatency", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink"]
+__all__ = ["Heartbeat", "Attitude", "FrameAnnounced", "CommandAck", "LoopLatency", "BadInput", "FcuEvent", "FcuLink", "MavlinkFcuLink",
+           "REQUEST_OF_COMMAND", "STREAMED_MESSAGES", "command_of", "stream_interval_us"]
 
 mav = mavutil.mavlink
 GYRO_RANGE_RAD_S = 35.0
@@ -59,7 +61,33 @@ ACCEL_RANGE_M_S2 = 16 * 9.81 * 2
 """+-32 g, twice the widest common accelerometer range."""
 _TIMESYNC_PLAUSIBLE_S = 60.0
 """A TIMESYNC answer more than this after its request is not an answer to ours (another clock)."""
-_REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: "offboard", mav.MAV_CMD_COMPONENT_ARM_DISARM: "arm", mav.MAV_CMD_NAV_LAND: "land"}
+REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: Request.OFFBOARD, mav.MAV_CMD_COMPONENT_ARM_DISARM: Request.ARM,
+                      mav.MAV_CMD_NAV_LAND: Request.LAND}
+"""Which of our requests a COMMAND_ACK answers."""
+STREAMED_MESSAGES = (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+"""The streams the control step runs on (asked for with SET_MESSAGE_INTERVAL)."""
+
+
+def command_of(request: Request, stack: FlightStack) -> tuple[int, float, float]:
+    """The COMMAND_LONG (command, param1, param2) that makes ``request`` in ``stack``'s terms (the
+    other parameters 0); not for :attr:`Request.STREAMS` (:func:`stream_interval_us`)."""
+    if request is Request.OFFBOARD:
+        return (mav.MAV_CMD_DO_SET_MODE, *stack.set_mode)
+    if request is Request.ARM:
+        return mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0
+    if request is Request.LAND:
+        return mav.MAV_CMD_NAV_LAND, 0, 0
+    if request is Request.HEARTBEAT:
+        return mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HEARTBEAT, 0
+    raise ValueError(f"{request} is not one COMMAND_LONG")
+
+
+def stream_interval_us(configured_us: int, stack: FlightStack, control_rate_hz: float) -> int:
+    """The SET_MESSAGE_INTERVAL interval (us) of :data:`STREAMED_MESSAGES`: the configured one, or
+    (``configured_us < 0``) the control rate's if it is finite, else what the stack needs asked (0: ask nothing)."""
+    if configured_us >= 0:
+        return configured_us
+    return round(1e6 / control_rate_hz) if math.isfinite(control_rate_hz) else stack.stream_interval_us
 
 
 @dataclass(frozen=True)
@@ -88,9 +116,9 @@ class FrameAnnounced:
 
 @dataclass(frozen=True)
 class CommandAck:
-    """The FC's answer to one of our requests (``offboard``, ``arm``, ``land``); MAV_RESULT code."""
+    """The FC's answer to one of our requests (offboard, arm, land); MAV_RESULT code."""
 
-    request: str
+    request: Request
     accepted: bool
     result: int
 
@@ -119,7 +147,7 @@ class FcuLink(Protocol):
 
     def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None: ...
 
-    def send_request(self, request: str) -> None: ...
+    def send_request(self, request: Request) -> None: ...
 
     def send_heartbeat(self) -> None: ...
 
@@ -137,13 +165,16 @@ class FcuLink(Protocol):
 class MavlinkFcuLink:
     """:class:`FcuLink` over any pymavlink URL (UDP, TCP, serial), optionally signed."""
 
-    def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None, control_rate_hz: float = 0.0):
+    def __init__(self, config: MavlinkConfig, tlog: Tlog | None = None, control_rate_hz: float = math.inf, signing=None):
+        """``signing``: the link's :class:`~ibvs_common.signing.Signing` (a main reads the key once),
+        else read from ``config``."""
         self.config = config
         self.tlog = tlog
         self.control_rate_hz = control_rate_hz
         self.stack: FlightStack = STACKS.get(config.autopilot, PX4)
         self.stack_known = config.autopilot != "auto"
-        self.signing = signing_of(config.signing_key_file, config.signing_state_file, config.signing_unsigned, "companion")
+        self.signing = signing if signing is not None else signing_of(config.signing_key_file, config.signing_state_file,
+                                                                      config.signing_unsigned, "companion")
         self.link = self._open()
 
     def _open(self):
@@ -172,23 +203,15 @@ class MavlinkFcuLink:
             mavlink_fastpath.send(self.link, mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, time_us, 0,
                                   c.target_system, c.target_component, controls)
 
-    def send_request(self, request: str) -> None:
+    def send_request(self, request: Request) -> None:
         c = self.config
-        if request == "streams":
-            interval = c.stream_interval_us
-            if interval < 0:  # the control rate's, else what the flight stack needs asked
-                interval = round(1e6 / self.control_rate_hz) if self.control_rate_hz > 0 else self.stack.stream_interval_us
-            for message in (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION) if interval > 0 else ():
+        if request is Request.STREAMS:
+            interval = stream_interval_us(c.stream_interval_us, self.stack, self.control_rate_hz)
+            for message in STREAMED_MESSAGES if interval > 0 else ():
                 self.link.mav.command_long_send(c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                 message, interval, 0, 0, 0, 0, 0)
             return
-        params = {
-            "offboard": (mav.MAV_CMD_DO_SET_MODE, *self.stack.set_mode),
-            "arm": (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0),
-            "land": (mav.MAV_CMD_NAV_LAND, 0, 0),
-            "heartbeat": (mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HEARTBEAT, 0),
-        }
-        command, p1, p2 = params[request]
+        command, p1, p2 = command_of(request, self.stack)
         self.link.mav.command_long_send(c.target_system, c.target_component, command, 0, p1, p2, 0, 0, 0, 0, 0)
 
     def send_heartbeat(self) -> None:
@@ -256,8 +279,8 @@ class MavlinkFcuLink:
                 return None
             latency_s = (msg.tc1 - msg.ts1) * 1e-9
             return LoopLatency(latency_s) if 0.0 <= latency_s < _TIMESYNC_PLAUSIBLE_S else None
-        if kind == "COMMAND_ACK" and msg.command in _REQUEST_OF_COMMAND:
-            return CommandAck(_REQUEST_OF_COMMAND[msg.command], msg.result == mav.MAV_RESULT_ACCEPTED, int(msg.result))
+        if kind == "COMMAND_ACK" and msg.command in REQUEST_OF_COMMAND:
+            return CommandAck(REQUEST_OF_COMMAND[msg.command], msg.result == mav.MAV_RESULT_ACCEPTED, int(msg.result))
         return None
 
     def close(self) -> None:

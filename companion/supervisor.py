@@ -40,7 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
-__all__ = ["StartupConfig", "FailsafeConfig", "State", "Decision", "Supervisor"]
+__all__ = ["StartupConfig", "FailsafeConfig", "State", "Output", "Request", "Decision", "Supervisor"]
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,25 @@ class State(Enum):
     STOPPED = "STOPPED"
 
 
+class Output(Enum):
+    """What a step sends: nothing, eq. 56 on fresh features, or the level hold."""
+
+    NONE = "none"
+    CONTROL = "control"
+    HOLD = "hold"
+
+
+class Request(Enum):
+    """What the companion asks of the flight controller: its offboard mode, arming, LAND, a
+    heartbeat (to confirm a mode or the armed state), the telemetry streams it runs on."""
+
+    OFFBOARD = "offboard"
+    ARM = "arm"
+    LAND = "land"
+    HEARTBEAT = "heartbeat"
+    STREAMS = "streams"
+
+
 _STREAMING_STATES = {State.STREAMING, State.OFFBOARD_PENDING, State.ARM_PENDING, State.ACTIVE}
 _STICKY_STATES = {State.LANDING, State.DONE, State.STOPPED}
 _DISAGREEING_HEARTBEATS = 2
@@ -95,11 +114,10 @@ state from before the ACK the companion acted on."""
 
 @dataclass(frozen=True)
 class Decision:
-    """What to send this step: ``output`` in {none, control, hold}; ``requests`` in
-    {offboard, heartbeat, arm, land}."""
+    """What to send this step, and what to ask the flight controller."""
 
-    output: str
-    requests: tuple[str, ...] = ()
+    output: Output
+    requests: tuple[Request, ...] = ()
 
 
 @dataclass
@@ -113,7 +131,7 @@ class Supervisor:
     _last_input_wall: float | None = None
     _stream_start: float = 0.0
     _last_request: float = -1e9
-    _pending: tuple[str, ...] = ()
+    _pending: tuple[Request, ...] = ()
     _flew: bool = False
     _disagreeing: int = 0
     _slow_since: float | None = None
@@ -153,16 +171,16 @@ class Supervisor:
         if self.state == State.OFFBOARD_PENDING and offboard:
             if self.startup.arm:
                 self._go(State.ARM_PENDING, "offboard mode confirmed by the heartbeat")
-                self._pending, self._last_request = ("arm",), -1e9
+                self._pending, self._last_request = (Request.ARM,), -1e9
             else:
                 self._go(State.ACTIVE, "offboard mode confirmed by the heartbeat (arming left to the pilot)")
-        elif self.state == State.OFFBOARD_PENDING and offboard is False and self._pending == ("heartbeat",):
-            self._pending = ("offboard",)  # acknowledged, yet not in the mode: ask again
+        elif self.state == State.OFFBOARD_PENDING and offboard is False and self._pending == (Request.HEARTBEAT,):
+            self._pending = (Request.OFFBOARD,)  # acknowledged, yet not in the mode: ask again
         if self.state == State.ARM_PENDING and armed:
             self._go(State.ACTIVE, "armed, confirmed by the heartbeat")
             self._pending = ()
-        elif self.state == State.ARM_PENDING and armed is False and self._pending == ("heartbeat",):
-            self._pending = ("arm",)  # acknowledged, yet not armed: ask again
+        elif self.state == State.ARM_PENDING and armed is False and self._pending == (Request.HEARTBEAT,):
+            self._pending = (Request.ARM,)  # acknowledged, yet not armed: ask again
 
     @property
     def last_heartbeat_wall_s(self) -> float | None:
@@ -215,19 +233,19 @@ class Supervisor:
         """The flight ended without the companion (DONE): it sends nothing until the FCU restarts."""
         return self.state == State.DONE
 
-    def on_ack(self, request: str, accepted: bool, fc_time_s: float) -> None:
-        if request == "offboard" and self.state == State.OFFBOARD_PENDING and accepted:
-            self._pending, self._last_request = ("heartbeat",), -1e9  # the heartbeat confirms the mode
-        elif request == "arm" and self.state == State.ARM_PENDING and accepted:
-            self._pending, self._last_request = ("heartbeat",), -1e9  # the heartbeat confirms it
-        elif request == "land" and accepted:
+    def on_ack(self, request: Request, accepted: bool) -> None:
+        if request is Request.OFFBOARD and self.state == State.OFFBOARD_PENDING and accepted:
+            self._pending, self._last_request = (Request.HEARTBEAT,), -1e9  # the heartbeat confirms the mode
+        elif request is Request.ARM and self.state == State.ARM_PENDING and accepted:
+            self._pending, self._last_request = (Request.HEARTBEAT,), -1e9  # the heartbeat confirms it
+        elif request is Request.LAND and accepted:
             self._pending = ()
 
-    def stop(self) -> tuple[str, ...]:
+    def stop(self) -> tuple[Request, ...]:
         """SIGTERM/SIGINT: ask for LAND if we were flying, stop streaming."""
         was_streaming = self.state in _STREAMING_STATES
         self._go(State.STOPPED, "stop requested")
-        return ("land",) if was_streaming else ()
+        return (Request.LAND,) if was_streaming else ()
 
     # ---- the per-IMU-sample step -------------------------------------------------------
     def tick(self, fc_time_s: float, feature_age_s: float | None, frame_rejected: bool) -> Decision:
@@ -239,18 +257,18 @@ class Supervisor:
             self._stream_start = fc_time_s
         if self.state in _STREAMING_STATES and (feature_age_s is None or feature_age_s > f.stale_land_s):
             self._go(State.LANDING, f"features stale for more than {f.stale_land_s:g} s: LAND")
-            self._pending, self._last_request = ("land",), -1e9
+            self._pending, self._last_request = (Request.LAND,), -1e9
         if self.state in _STREAMING_STATES and self._slow_since is not None and fc_time_s - self._slow_since >= f.stale_land_s:
             self._go(State.LANDING, f"loop latency above {f.max_loop_latency_s:g} s for {f.stale_land_s:g} s: LAND")
-            self._pending, self._last_request = ("land",), -1e9
-        requests: tuple[str, ...] = ()
+            self._pending, self._last_request = (Request.LAND,), -1e9
+        requests: tuple[Request, ...] = ()
         if self.state == State.STREAMING and fc_time_s - self._stream_start >= s.stream_before_offboard_s:
             self._go(State.OFFBOARD_PENDING, f"streamed {s.stream_before_offboard_s:g} s: requesting OFFBOARD")
-            self._pending, self._last_request = ("offboard",), -1e9
+            self._pending, self._last_request = (Request.OFFBOARD,), -1e9
         if self.state in (State.OFFBOARD_PENDING, State.ARM_PENDING, State.LANDING) and self._pending:
             if fc_time_s - self._last_request >= s.retry_s:
                 requests = self._pending
                 self._last_request = fc_time_s
         if self.state not in _STREAMING_STATES:
-            return Decision("none", requests)
-        return Decision("control" if fresh else "hold", requests)
+            return Decision(Output.NONE, requests)
+        return Decision(Output.CONTROL if fresh else Output.HOLD, requests)

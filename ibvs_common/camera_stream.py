@@ -20,10 +20,22 @@ import cv2
 import numpy as np
 
 from ibvs_common import ros2_wire, topics
-from ibvs_common.image_wire import (ROS_COMPRESSED_FORMATS, CameraInfo, Frame, camera_info_from_ros, camera_info_to_ros,
+from ibvs_common.image_wire import (ENCODINGS, ROS_PIXEL_FORMATS, ROS_COMPRESSED_FORMATS, CameraInfo, Frame, camera_info_from_ros, camera_info_to_ros,
                                   decode_frame, decode_ros_image, encode_frame, encode_ros_image)
 
-__all__ = ["CameraStream"]
+__all__ = ["CameraStream", "check_stream_settings"]
+
+
+def check_stream_settings(encoding: str, ros2_domain_id: int = 0, ros2_format: str = "mono8") -> None:
+    """A camera stream's settings as a config gives them: ``encoding`` raw | jpeg | ros2, the ROS
+    domain id (0-232, ROS_DOMAIN_ID) and, for a publisher, the ROS 2 image format; ValueError naming
+    the key otherwise."""
+    if encoding not in ENCODINGS:
+        raise ValueError(f"encoding must be one of {ENCODINGS}")
+    if ros2_format not in ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS:
+        raise ValueError(f"ros2_format must be one of {ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS}")
+    if not 0 <= ros2_domain_id <= 232:
+        raise ValueError("ros2_domain_id must be in 0-232 (ROS_DOMAIN_ID)")
 
 
 @dataclass(frozen=True)

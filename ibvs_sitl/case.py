@@ -12,6 +12,7 @@ relative to the file) loads that case first and overrides it key by key.
 from __future__ import annotations
 
 import dataclasses
+from typing import Literal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,8 +27,11 @@ from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
 from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
 
-__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "for_output",
+__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "with_output",
            "RATES_CONTROL_RATE_HZ"]
+
+RATES_CONTROL_RATE_HZ = 250.0
+"""Body-rate setpoints' default rate (Hz): see :class:`Timing`."""
 
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "controller", "level", "timing")
 
@@ -53,36 +57,44 @@ class CaseInfo:
 
 @dataclass(frozen=True)
 class Timing:
-    """Physics period (s, whole ms: the plant's step and its flight controller's rate loop), the
-    companion's setpoint rate (Hz; 0: every physics step, the paper's 1 kHz; else a whole divisor of
-    the physics rate: the plant streams HIGHRES_IMU at it and lockstep exchanges at it; None, the
-    default: the output mode's own rate, see :func:`for_output`), telemetry decimation (steps).
+    """When the companion acts: the physics period (s, whole ms: the plant's step and its flight
+    controller's rate loop), the setpoints the companion sends (``output_mode``: body ``rates`` +
+    thrust, or ``torque`` + thrust), their rate as the case writes it (``control_rate_hz``, Hz, a
+    whole divisor of the physics rate; None: the output mode's own), and the telemetry decimation
+    (steps).
 
-    A rate left at None reads as every physics step until :func:`for_output` settles it; the
-    closed loops (:func:`ibvs_sitl.closed_loop.simulate`, ``ibvs-sitl run``) settle it first."""
+    :attr:`setpoint_rate_hz` is the one rate every run uses, settled here: the case's, else body
+    rates at 250 Hz, the fastest a real flight controller takes offboard over MAVLink (ArduCopter
+    streams at most 250 Hz at its default loop rate; PX4 SITL streamed ~247 Hz when asked for 250),
+    its rate loop and the physics still at 1 kHz; torque at every physics step, the paper's 1 kHz
+    (a torque held for 4 ms makes the damping ``gamma dt / I`` = 5 and the attitude loop unstable).
+    The plant streams HIGHRES_IMU at it and the companion answers each sample."""
 
     control_period_s: float = 0.001
     control_rate_hz: float | None = None
+    output_mode: Literal["rates", "torque"] = "rates"
     record_every: int = 10
 
     def __post_init__(self) -> None:
         if not self.control_period_s > 0 or self.record_every < 1:
             raise ValueError("control_period_s > 0, record_every >= 1")
+        if self.output_mode not in ("rates", "torque"):
+            raise ValueError("output_mode must be rates or torque")
         rate = self.control_rate_hz
-        if rate and not (rate > 0 and abs(self.control_steps * self.control_period_s * rate - 1.0) < 1e-6):
-            raise ValueError(f"control_rate_hz must be 0 or the physics rate {1 / self.control_period_s:g} Hz over a whole number")
+        if rate is not None and not (rate > 0 and abs(self.control_steps * self.control_period_s * rate - 1.0) < 1e-6):
+            raise ValueError(f"control_rate_hz must be the physics rate {1 / self.control_period_s:g} Hz over a whole number")
+
+    @property
+    def setpoint_rate_hz(self) -> float:
+        """Setpoints per second (Hz) of every run of this case (see the class docstring)."""
+        if self.control_rate_hz is not None:
+            return self.control_rate_hz
+        return RATES_CONTROL_RATE_HZ if self.output_mode == "rates" else 1.0 / self.control_period_s
 
     @property
     def control_steps(self) -> int:
         """Physics steps per setpoint."""
-        if not self.control_rate_hz:
-            return 1
-        return max(1, round(1.0 / (self.control_rate_hz * self.control_period_s)))
-
-    @property
-    def setpoint_rate_hz(self) -> float:
-        """Setpoints per second (Hz) as :attr:`control_steps` gives them."""
-        return 1.0 / (self.control_steps * self.control_period_s)
+        return max(1, round(1.0 / (self.setpoint_rate_hz * self.control_period_s)))
 
 
 @dataclass(frozen=True)
@@ -160,19 +172,13 @@ def load_case(path: str | Path) -> Case:
     return case_from_dict(load_toml_with_base(path, "case"), str(path))
 
 
-RATES_CONTROL_RATE_HZ = 250.0
-
-
-def for_output(case: Case, output_mode: str) -> Case:
-    """``case`` with its control rate settled for ``output_mode`` if the case names none: body rates
-    at 250 Hz, the fastest a real flight controller takes offboard over MAVLink (ArduCopter streams
-    at most 250 Hz at its default loop rate; PX4 SITL streamed ~247 Hz when asked for 250), its
-    rate loop and the physics still at 1 kHz;
-    torque at every physics step, the paper's 1 kHz (a torque held for 4 ms makes the damping
-    ``gamma dt / I`` = 5 and the attitude loop unstable)."""
-    if case.timing.control_rate_hz is not None:
-        return case
-    return with_control_rate(case, RATES_CONTROL_RATE_HZ if output_mode == "rates" else 0.0)
+def with_output(case: Case, output_mode: str) -> Case:
+    """``case`` sending ``output_mode`` setpoints (``rates`` or ``torque``) at that mode's rate,
+    unless the case names one."""
+    try:
+        return dataclasses.replace(case, timing=dataclasses.replace(case.timing, output_mode=output_mode))
+    except ValueError as exc:
+        raise ConfigError(f"output mode {output_mode!r}: {exc}") from exc
 
 
 def with_control_rate(case: Case, control_rate_hz: float) -> Case:

@@ -39,7 +39,7 @@ from pathlib import Path
 from ibvs_common import __version__
 from ibvs_common.mavlink_url import check_url
 from ibvs_common.tomlconfig import ConfigError
-from ibvs_sitl.case import for_output, load_case, with_control_rate
+from ibvs_sitl.case import load_case, with_control_rate, with_output
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
 from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
@@ -65,11 +65,12 @@ def format_table(summary: dict) -> str:
 
 
 def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool,
-                control_rate_hz: float | None = None) -> tuple[dict, Path]:
+                control_rate_hz: float | None = None, output_mode: str | None = None) -> tuple[dict, Path]:
     case = load_case(case_path)
+    if output_mode is not None:
+        case = with_output(case, output_mode)
     if control_rate_hz is not None:
         case = with_control_rate(case, control_rate_hz)
-    case = for_output(case, "rates")
     if duration is not None:
         case = dataclasses.replace(case, info=dataclasses.replace(case.info, duration_s=duration))
     bar = Progress(case.info.name, case.info.duration_s, show)
@@ -102,7 +103,7 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run one case closed loop")
     run.add_argument("case", nargs="?", default=DEFAULT_CASE, help="a shipped case's name (see 'cases') or a case file (default: case1)")
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    run.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
+    run.add_argument("--output-mode", choices=["rates", "torque"], help="setpoints: body rates or torque (default: the case's, rates)")
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
     run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
     run.add_argument("--control-rate", type=float, metavar="HZ",
@@ -143,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
     rec.add_argument("case", help="a shipped case's name or a case file")
     rec.add_argument("dir", help="the run folder")
     rec.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
-    rec.add_argument("--output-mode", choices=["rates", "torque"], default="rates")
+    rec.add_argument("--output-mode", choices=["rates", "torque"], help="setpoints: body rates or torque (default: the case's, rates)")
     rec.add_argument("--plant-host", default="plant", help="the plant's host name (default: plant)")
     rec.add_argument("--router-host", default="recorder", help="this container's host name (default: recorder)")
     rec.add_argument("--status-file", help="liveness file for a container HEALTHCHECK")
@@ -285,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         case_path = str(resolve_case(args.case))
         load_case(case_path)
         if args.in_process:
-            summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate)
+            summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate, args.output_mode)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from ibvs_common.health import StatusFile
 from ibvs_common.zenoh_session import open_session
-from ibvs_sitl.case import for_output, load_case
+from ibvs_sitl.case import load_case, with_output
 from ibvs_sitl.orchestrator import Observer, finish_run, observe, wait_for_run, write_configs
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 
@@ -34,12 +34,12 @@ _START_TIMEOUT_S = 180.0
 
 
 def prepare(case_path: str | Path, folder: Path, plant_host: str = "plant", router_host: str = "recorder",
-            output_mode: str = "rates", realtime: bool = False) -> tuple[Path, Path]:
+            output_mode: str | None = None, realtime: bool = False) -> tuple[Path, Path]:
     """Write ``plant.toml`` and ``companion.toml`` for containers into ``folder`` (created)."""
-    case = for_output(load_case(case_path), output_mode)
+    case = load_case(case_path) if output_mode is None else with_output(load_case(case_path), output_mode)
     folder.mkdir(parents=True, exist_ok=True)
     plant = plant_config_for(case, realtime=realtime)
-    companion = companion_config_for(case, output_mode=output_mode, realtime=realtime)
+    companion = companion_config_for(case, realtime=realtime)
     plant = dc.replace(
         plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:0.0.0.0:{MAVLINK_PORT}",), gcs_urls=()),
         zenoh=dc.replace(plant.zenoh, mode="client", listen=(), connect=(f"tcp/{router_host}:{ZENOH_PORT}",), namespace=NAMESPACE))
@@ -53,10 +53,10 @@ def prepare(case_path: str | Path, folder: Path, plant_host: str = "plant", rout
 
 
 def record(case_path: str | Path, folder: Path, duration_s: float | None = None, status_file: str | None = None,
-           plant_host: str = "plant", router_host: str = "recorder", output_mode: str = "rates", realtime: bool = False) -> dict:
+           plant_host: str = "plant", router_host: str = "recorder", output_mode: str | None = None, realtime: bool = False) -> dict:
     """Prepare the run folder, route and observe the run until the case's duration after the
     release, write the run folder's results; returns the summary."""
-    case = for_output(load_case(case_path), output_mode)
+    case = load_case(case_path) if output_mode is None else with_output(load_case(case_path), output_mode)
     prepare(case_path, folder, plant_host, router_host, output_mode, realtime)
     duration = duration_s if duration_s is not None else case.info.duration_s
     status = StatusFile(status_file, "ibvs-sitl record")
@@ -70,4 +70,4 @@ def record(case_path: str | Path, folder: Path, duration_s: float | None = None,
 
         check()
         t0, wall = wait_for_run(obs, duration, started, check, start_timeout_s=_START_TIMEOUT_S)
-    return finish_run(case, obs, t0, duration, wall, output_mode, folder)
+    return finish_run(case, obs, t0, duration, wall, case.timing.output_mode, folder)

@@ -49,7 +49,7 @@ from ibvs_common.ros2_node import subscription_key
 from ibvs_common.tomlconfig import ConfigError, to_toml
 from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
-from ibvs_sitl.case import Case, for_output, load_case, with_control_rate
+from ibvs_sitl.case import Case, load_case, with_control_rate, with_output
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
@@ -76,7 +76,7 @@ class SitlOptions:
     binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), or a real
     PX4 SITL build (:mod:`ibvs_sitl.px4_sitl`), configs."""
 
-    output_mode: str = "rates"
+    output_mode: str | None = None
     duration_s: float | None = None
     realtime: bool = False
     zenoh_router: bool = False
@@ -275,17 +275,18 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     case = load_case(case_path)
     if options.control_rate_hz is not None:
         case = with_control_rate(case, options.control_rate_hz)
-    case = for_output(case, options.output_mode)
+    if options.output_mode is not None:
+        case = with_output(case, options.output_mode)
     duration = options.duration_s if options.duration_s is not None else case.info.duration_s
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    folder = Path(out_root) / f"{case.info.name}-{options.output_mode}-{stamp}"
+    folder = Path(out_root) / f"{case.info.name}-{case.timing.output_mode}-{stamp}"
     folder.mkdir(parents=True, exist_ok=True)
     namespace = f"sitl-{uuid.uuid4().hex[:10]}"
     mav_port, zenoh_port, observer_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     observer_endpoint = f"tcp/127.0.0.1:{observer_port}"
     plant = plant_config_for(case, options.plant_config, options.realtime)
-    companion = companion_config_for(case, options.companion_config, options.output_mode, options.realtime)
+    companion = companion_config_for(case, options.companion_config, options.realtime)
     plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=options.gcs_urls,
                                                  autopilot=options.flight_stack))
     companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"))
@@ -359,4 +360,4 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     finally:
         for child in reversed(children):
             child.stop()
-    return finish_run(case, obs, t0, duration, wall, options.output_mode, folder), folder
+    return finish_run(case, obs, t0, duration, wall, case.timing.output_mode, folder), folder

@@ -27,16 +27,14 @@ def plant_config_for(case: Case, base: Path = SITL_PLANT, realtime: bool = False
     """The plant config of ``case``: ``base`` with the case's world, start pose, name and seed."""
     config = with_world(load_plant_config(base), case.world, Scenario(case.info.name, case.info.seed))
     timing = case.timing
-    telemetry = config.telemetry
-    if timing.control_rate_hz:  # the companion answers each HIGHRES_IMU: stream it at the control rate
-        telemetry = dc.replace(telemetry, imu_rate_hz=timing.control_rate_hz)
+    telemetry = dc.replace(config.telemetry, imu_rate_hz=timing.setpoint_rate_hz)  # the companion answers each HIGHRES_IMU
     return dc.replace(config, telemetry=telemetry, clock=dc.replace(config.clock, step_s=timing.control_period_s,
                                                                     mode="realtime" if realtime else config.clock.mode))
 
 
-def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: str = "rates",
-                         realtime: bool = False) -> CompanionConfig:
-    """The companion config of ``case``: ``base`` (no environment) with the case's target and controller."""
+def companion_config_for(case: Case, base: Path = SITL_COMPANION, realtime: bool = False) -> CompanionConfig:
+    """The companion config of ``case``: ``base`` (no environment) with the case's target, controller,
+    output mode and setpoint rate."""
     config = load_companion_config(base, environ={})
     desired = case.desired_features()
     cam = case.camera
@@ -49,6 +47,6 @@ def companion_config_for(case: Case, base: Path = SITL_COMPANION, output_mode: s
         detection=dc.replace(config.detection, point_count=len(case.landmarks.points_m)),
         controller=case.controller,
         level=case.level,
-        output=dc.replace(config.output, mode=output_mode),
-        clock=dc.replace(config.clock, lockstep=not realtime, control_rate_hz=case.timing.control_rate_hz or 0.0),
+        output=dc.replace(config.output, mode=case.timing.output_mode),
+        clock=dc.replace(config.clock, lockstep=not realtime, control_rate_hz=case.timing.setpoint_rate_hz),
     )

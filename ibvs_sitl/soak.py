@@ -26,7 +26,7 @@ import numpy as np
 
 from ibvs_common import topics
 from ibvs_common.zenoh_session import open_session
-from ibvs_sitl.case import for_output, load_case
+from ibvs_sitl.case import load_case
 from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
 from ibvs_sitl.orchestrator import write_configs
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
@@ -82,7 +82,7 @@ def soak(case_path: str | Path, minutes: float, out_root: Path, junk_hz: float =
          rss_band_mb: float = 5.0, report: Callable[[str], None] = lambda line: print(line, file=sys.stderr, flush=True)) -> dict:
     """Fly ``case_path`` on the real-time clock for ``minutes``, sampling both processes; the result
     (also written to ``<folder>/soak.json``)."""
-    case = for_output(load_case(case_path), "rates")
+    case = load_case(case_path)
     goal = np.array(case.goal.position_m)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     folder = Path(out_root) / f"{case.info.name}-soak-{stamp}"

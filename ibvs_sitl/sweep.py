@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from ibvs_sitl.case import Case, for_output, load_case
+from ibvs_sitl.case import Case, load_case
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
 
@@ -68,7 +68,7 @@ def run_case(args: tuple[Case, SweepSpec, int]) -> dict:
     started = time.perf_counter()
     run = simulate(varied)
     s = summarize(run, varied.info.name, time.perf_counter() - started, "in-process", varied.controller_mode,
-                  for_output(varied, "rates").timing.setpoint_rate_hz)
+                  varied.timing.setpoint_rate_hz)
     offset = math.dist(varied.start.position_m, case.start.position_m)
     return {"run": i, "seed": varied.info.seed, **dict(zip(("start_x_m", "start_y_m", "start_z_m"), varied.start.position_m)),
             "start_offset_m": offset, "gain_scale": scale, **{k: s[k] for k in COLUMNS[7:-1]}, "diverged": run.diverged}

@@ -19,25 +19,22 @@ from functools import cached_property
 import numpy as np
 
 from ibvs_common.frames import CAMERA_FROM_BODY, quat_from_euler, quat_to_matrix
+from ibvs_common.intrinsics import CameraIntrinsics
 
 __all__ = ["PinholeCamera"]
 
 
 @dataclass(frozen=True)
-class PinholeCamera:
-    """Intrinsics (px), image size (px), mounting offset (m, body FLU) and mounting error (deg,
-    roll / pitch / yaw about body FLU; only the plant's camera has one)."""
+class PinholeCamera(CameraIntrinsics):
+    """Intrinsics and image size (px, :class:`~ibvs_common.intrinsics.CameraIntrinsics`), mounting
+    offset (m, body FLU) and mounting error (deg, roll / pitch / yaw about body FLU; only the
+    plant's camera has one)."""
 
-    fx_px: float = 133.0
-    fy_px: float = 133.0
-    cx_px: float = 160.0
-    cy_px: float = 120.0
-    width_px: int = 320
-    height_px: int = 240
     offset_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mount_error_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if len(self.mount_error_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.mount_error_deg):
             raise ValueError("mount_error_deg must be 3 finite angles within +-10 deg")
 

@@ -19,8 +19,9 @@ from pathlib import Path
 from typing import Literal
 
 from ibvs_common.camera_stream import CameraStream
-from ibvs_common.image_wire import ENCODINGS, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
+from ibvs_common.camera_stream import check_stream_settings
 from ibvs_common.mavlink_url import check_url
+from ibvs_common.process import flag_overrides
 from ibvs_common.tomlconfig import ConfigError, build, load_toml, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.flight_controller import FcParams
@@ -97,12 +98,7 @@ class FrameOutput:
     ros2_domain_id: int = 0
 
     def __post_init__(self) -> None:
-        if self.encoding not in ENCODINGS:
-            raise ValueError(f"encoding must be one of {ENCODINGS}")
-        if self.ros2_format not in ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS:
-            raise ValueError(f"ros2_format must be one of {ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS}")
-        if not 0 <= self.ros2_domain_id <= 232:
-            raise ValueError("ros2_domain_id must be in 0-232 (ROS_DOMAIN_ID)")
+        check_stream_settings(self.encoding, self.ros2_domain_id, self.ros2_format)
         self.stream("ibvs")  # a bad topic name is a config error
 
     def stream(self, namespace: str) -> CameraStream:
@@ -212,10 +208,14 @@ _TABLES = {
 }
 
 
-def load_plant_config(path: str | Path | None, case_path: str | Path | None = None) -> PlantConfig:
-    """Load ``path`` (None: all defaults); a case file's world tables and ``[case]`` name and seed
-    replace the file's. Raises :class:`ConfigError` naming the bad table or key."""
+def load_plant_config(path: str | Path | None, case_path: str | Path | None = None,
+                      overrides: dict[str, dict] | None = None) -> PlantConfig:
+    """Load ``path`` (None: all defaults) with ``overrides`` (``{table: {key: value}}``, the command
+    line's: None values change nothing) on top; a case file's world tables and ``[case]`` name and
+    seed replace the file's. Raises :class:`ConfigError` naming the bad table or key."""
     data = load_toml(path) if path else {}
+    for name, table in flag_overrides(overrides or {}).items():
+        data[name] = {**data.get(name, {}), **table}
     unknown = sorted(set(data) - set(_TABLES))
     if unknown:
         raise ConfigError(f"{path}: unknown table(s) {unknown}; allowed: {sorted(_TABLES)}")

@@ -14,7 +14,7 @@ __all__ = ["step_under"]
 
 def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: int, log: logging.Logger) -> None:
     """Advance ``plant`` one step under ``thrust_n`` (N, +z body) and ``torque_nm`` (N m, FLU);
-    ``camera`` is the process's :class:`sitl_plant.server.CameraPublisher`."""
+    ``camera`` is the process's :class:`sitl_plant.camera_publisher.CameraPublisher`."""
     if plant.frame_due():
         camera.publish_frame(plant.render())
     began_s, state = plant.time_s, plant.state

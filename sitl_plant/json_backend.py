@@ -20,70 +20,69 @@ import math
 import socket
 from contextlib import ExitStack
 
-from ibvs_common.health import StatusFile
 from ibvs_common.logs import OnceLog, reason_key
-from ibvs_common.zenoh_session import open_session
 from sitl_plant.ardupilot_json import FRAMES, decode_servo_packet, rotor_thrusts, sensor_line, wrench
-from sitl_plant.config import PlantConfig
 from sitl_plant.external_step import step_under
 from sitl_plant.plant import Plant
 
-__all__ = ["serve_ardupilot_json", "DEFAULT_ROTOR_MAX_N"]
+__all__ = ["ArduPilotJsonBackend", "DEFAULT_ROTOR_MAX_N"]
 
 log = logging.getLogger("sitl_plant.json")
 DEFAULT_ROTOR_MAX_N = 6.0
 _RECV_TIMEOUT_S = 0.5
 
 
-def serve_ardupilot_json(config: PlantConfig, stop, camera_factory, address: str = "127.0.0.1", port: int = 9002,
-                         frame: str = "+", duration_s: float | None = None, status_file: str | None = None) -> int:
-    """Serve ArduPilot's servo packets on UDP ``address:port`` until ``stop.requested`` or
-    ``duration_s`` of sim time; ``camera_factory(session, config)`` makes the Zenoh publisher."""
-    plant = Plant(config)
-    geometry = FRAMES[frame]
-    rotors = config.rotors
-    max_thrust = rotors.max_thrust_n if math.isfinite(rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
-    status = StatusFile(status_file, "sitl-plant")
-    rejected = OnceLog(log)
-    truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
-    with ExitStack() as stack:
+class ArduPilotJsonBackend:
+    """The serve loop's strategy (:class:`sitl_plant.serve_loop.Backend`) for ArduPilot's JSON
+    interface: one servo packet in, one physics step, the JSON state back."""
+
+    def __init__(self, plant: Plant, address: str = "127.0.0.1", port: int = 9002, frame: str = "+"):
+        self.plant, self.address, self.port = plant, address, port
+        self.geometry = FRAMES[frame]
+        rotors = plant.config.rotors
+        self.max_thrust = rotors.max_thrust_n if math.isfinite(rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
+        self.rejected = OnceLog(log)
+        self.truth_every = max(1, round(1.0 / (plant.config.telemetry.position_rate_hz * plant.step_s)))
+        self.last_count, self.reply, self.peer = None, None, None
+
+    def open(self, stack: ExitStack) -> None:
+        self.sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+        self.sock.bind((self.address, self.port))
+        self.sock.settimeout(_RECV_TIMEOUT_S)
+
+    def start(self, camera, stop, report) -> str:
+        self.camera = camera
+        return (f"physics backend ardupilot-json on udp {self.address}:{self.port}, frame {self.geometry.name}, rotor max "
+                f"{self.max_thrust:.2f} N (f = f_max t^2), step {self.plant.step_s:.4f} s")
+
+    def status(self) -> dict:
+        return {"released": not self.plant.held}
+
+    def run_once(self) -> None:
+        """Wait up to 0.5 s for a servo packet; answer it (a resend: the same answer, no step)."""
         try:
-            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
-            sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
-            sock.bind((address, port))
-        except Exception as exc:  # zenoh and sockets raise many types for a busy port
-            log.error("cannot open endpoints: %s", exc)
-            return 3
-        sock.settimeout(_RECV_TIMEOUT_S)
-        camera = camera_factory(session, config)
-        log.info("sitl-plant up: physics backend ardupilot-json on udp %s:%d, frame %s, rotor max %.2f N (f = f_max t^2), "
-                 "step %.4f s, zenoh=%s", address, port, geometry.name, max_thrust, plant.step_s, config.zenoh.namespace)
-        last_count, reply, peer = None, None, None
-        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
-            status.update(sim_time_s=round(plant.time_s, 3), released=not plant.held)
-            try:
-                data, sender = sock.recvfrom(4096)
-            except socket.timeout:
-                continue
-            try:
-                packet = decode_servo_packet(data)
-            except ValueError as exc:
-                rejected(reason_key(str(exc)), str(exc), "rejected_input")
-                continue
-            if peer is None:
-                log.info("ArduPilot connected from %s:%d at %d Hz", *sender, packet.frame_rate_hz)
-            peer = sender
-            if packet.frame_count == last_count and reply is not None:
-                sock.sendto(reply, sender)  # a resend: the same answer, no step
-                continue
-            if last_count is not None and packet.frame_count < last_count:
-                log.warning("ArduPilot's frame count went back (%d -> %d): it restarted", last_count, packet.frame_count)
-            last_count = packet.frame_count
-            thrust, torque = wrench(geometry, rotor_thrusts(packet.pwm_us, max_thrust), rotors.arm_m, rotors.torque_ratio_m)
-            step_under(plant, camera, thrust, torque, truth_every, log)
-            reply = sensor_line(plant.time_s, plant.state, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
-            sock.sendto(reply, sender)
-        camera.flush_steps()
-        log.info("sitl-plant stopping at t=%.3f s: rejected=%s touchdowns=%s", plant.time_s, dict(rejected.counts),
-                 plant.touchdown_speeds_m_s)
-    return 0
+            data, sender = self.sock.recvfrom(4096)
+        except socket.timeout:
+            return
+        try:
+            packet = decode_servo_packet(data)
+        except ValueError as exc:
+            self.rejected(reason_key(str(exc)), str(exc), "rejected_input")
+            return
+        if self.peer is None:
+            log.info("ArduPilot connected from %s:%d at %d Hz", *sender, packet.frame_rate_hz)
+        self.peer = sender
+        if packet.frame_count == self.last_count and self.reply is not None:
+            self.sock.sendto(self.reply, sender)
+            return
+        if self.last_count is not None and packet.frame_count < self.last_count:
+            log.warning("ArduPilot's frame count went back (%d -> %d): it restarted", self.last_count, packet.frame_count)
+        self.last_count = packet.frame_count
+        rotors, plant = self.plant.config.rotors, self.plant
+        thrust, torque = wrench(self.geometry, rotor_thrusts(packet.pwm_us, self.max_thrust), rotors.arm_m, rotors.torque_ratio_m)
+        step_under(plant, self.camera, thrust, torque, self.truth_every, log)
+        self.reply = sensor_line(plant.time_s, plant.state, plant.imu_sample.gyro_rad_s, plant.imu_sample.accel_m_s2)
+        self.sock.sendto(self.reply, sender)
+
+    def finish(self) -> str:
+        return f"rejected={dict(self.rejected.counts)} touchdowns={self.plant.touchdown_speeds_m_s}"

@@ -37,18 +37,15 @@ from contextlib import ExitStack
 
 import numpy as np
 
-from ibvs_common.health import StatusFile
 from ibvs_common.logs import OnceLog, reason_key
 from ibvs_common.mavlink_io import bad_data_reason, mavutil, open_link
-from ibvs_common.zenoh_session import open_session
 from sitl_plant.ardupilot_json import FRAMES, wrench
-from sitl_plant.config import PlantConfig
 from sitl_plant.external_step import step_under
 from sitl_plant.json_backend import DEFAULT_ROTOR_MAX_N
 from sitl_plant.plant import Plant
 from sitl_plant.px4_hil import hil_gps, hil_sensor, hil_state_quaternion, motor_thrusts
 
-__all__ = ["serve_px4_hil", "HIL_PERIOD_S"]
+__all__ = ["Px4HilBackend", "HIL_PERIOD_S"]
 
 log = logging.getLogger("sitl_plant.px4_hil")
 mav = mavutil.mavlink
@@ -110,81 +107,83 @@ class _Px4Link:
             self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
 
 
-def serve_px4_hil(config: PlantConfig, stop, camera_factory, address: str = "127.0.0.1", port: int = 4560,
-                  frame: str = "+", duration_s: float | None = None, status_file: str | None = None,
-                  hil_period_s: float = HIL_PERIOD_S) -> int:
-    """Serve PX4's simulator link on TCP ``address:port`` until ``stop.requested`` or ``duration_s``
-    of sim time; ``camera_factory(session, config)`` makes the Zenoh publisher."""
-    plant = Plant(config)
-    geometry = FRAMES[frame]
-    rotors = config.rotors
-    max_thrust = rotors.max_thrust_n if math.isfinite(rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
-    steps = max(1, round(hil_period_s / plant.step_s))
-    gps_steps = max(steps, round(GPS_PERIOD_S / plant.step_s))
-    g = config.gps
-    origin = (g.origin_lat_deg, g.origin_lon_deg, g.origin_alt_m)
-    status = StatusFile(status_file, "sitl-plant")
-    rejected = OnceLog(log)
-    rng = np.random.default_rng((config.seed, 4560))  # the sensor noise PX4's validators need
-    truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
-    with ExitStack() as stack:
-        try:
-            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
-            px4 = _Px4Link(address, port, rejected)
-        except Exception as exc:  # zenoh and sockets raise many types for a busy port
-            log.error("cannot open endpoints: %s", exc)
-            return 3
-        stack.callback(px4.close)
-        camera = camera_factory(session, config)
-        log.info("sitl-plant up: physics backend px4-hil on tcp %s:%d, frame %s, rotor max %.2f N (f = f_max u), "
-                 "exchange every %d steps of %.4f s, zenoh=%s", address, port, geometry.name, max_thrust, steps,
-                 plant.step_s, config.zenoh.namespace)
-        thrust, torque = 0.0, (0.0, 0.0, 0.0)
-        exchanges, next_state_us, next_gps_k = 0, 0, 0
-        lockstep = False
+class Px4HilBackend:
+    """The serve loop's strategy (:class:`sitl_plant.serve_loop.Backend`) for PX4's simulator link:
+    one exchange of sensors for actuator controls per ``hil_period_s`` (module docstring)."""
 
-        def advance() -> None:
-            for _ in range(steps):
-                step_under(plant, camera, thrust, torque, truth_every, log)
+    def __init__(self, plant: Plant, address: str = "127.0.0.1", port: int = 4560, frame: str = "+",
+                 hil_period_s: float = HIL_PERIOD_S):
+        c = plant.config
+        self.plant, self.address, self.port, self.hil_period_s = plant, address, port, hil_period_s
+        self.geometry = FRAMES[frame]
+        self.max_thrust = c.rotors.max_thrust_n if math.isfinite(c.rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
+        self.steps = max(1, round(hil_period_s / plant.step_s))
+        self.gps_steps = max(self.steps, round(GPS_PERIOD_S / plant.step_s))
+        self.origin = (c.gps.origin_lat_deg, c.gps.origin_lon_deg, c.gps.origin_alt_m)
+        self.rejected = OnceLog(log)
+        self.rng = np.random.default_rng((c.seed, 4560))  # the sensor noise PX4's validators need
+        self.truth_every = max(1, round(1.0 / (c.telemetry.position_rate_hz * plant.step_s)))
+        self.thrust, self.torque = 0.0, (0.0, 0.0, 0.0)
+        self.exchanges, self.next_state_us, self.next_gps_k = 0, 0, 0
+        self.lockstep = False
+        self.paced = c.clock.mode == "realtime"
+        self.anchor = None  # (wall s, sim s) of the first lockstep exchange: real-time pacing from there
 
-        advance()  # the first exchange is one period in, as PX4's Gazebo plugin starts
-        paced = config.clock.mode == "realtime"
-        anchor = None  # (wall s, sim s) of the first lockstep exchange: real-time pacing from there
-        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
-            status.update(sim_time_s=round(plant.time_s, 3), released=not plant.held)
-            if paced and anchor is not None:
-                ahead = (plant.time_s - anchor[1]) - (time.perf_counter() - anchor[0])
-                if ahead > 0:
-                    time.sleep(ahead)
-            send_gps = plant.k >= next_gps_k
-            _send_sensors(px4, plant, origin, send_gps, rng)
-            if px4.state_interval_us and plant.time_us >= next_state_us:
-                px4.conn.mav.hil_state_quaternion_send(*hil_state_quaternion(plant.time_us, plant.state, plant.imu_sample.accel_m_s2, origin))
-                next_state_us = plant.time_us + px4.state_interval_us
-            if lockstep:
-                controls = px4.wait_controls(_RESEND_S)
-                if controls is None:
-                    rejected("px4_silent", f"PX4 silent for {_RESEND_S:g} s at t={plant.time_s:.3f} s: sensors sent again", "waiting")
-                    continue
-            else:  # before PX4's first answer: at the wall clock
-                heard = px4.connected
-                controls = px4.wait_controls(hil_period_s if heard else _RESEND_S)
-                if controls is None and not heard:
-                    continue  # nobody there yet (or it just came: these sensors again): time does not move
-                if controls is not None:
-                    lockstep, anchor = True, (time.perf_counter(), plant.time_s)
-                    log.info("PX4's first actuator controls at t=%.3f s: lockstep from here%s", plant.time_s,
-                             ", paced at the wall clock" if paced else "")
-            if send_gps:
-                next_gps_k = (plant.k // gps_steps + 1) * gps_steps
+    def open(self, stack: ExitStack) -> None:
+        self.px4 = _Px4Link(self.address, self.port, self.rejected)
+        stack.callback(self.px4.close)
+
+    def start(self, camera, stop, report) -> str:
+        self.camera = camera
+        self._advance()  # the first exchange is one period in, as PX4's Gazebo plugin starts
+        return (f"physics backend px4-hil on tcp {self.address}:{self.port}, frame {self.geometry.name}, rotor max "
+                f"{self.max_thrust:.2f} N (f = f_max u), exchange every {self.steps} steps of {self.plant.step_s:.4f} s")
+
+    def status(self) -> dict:
+        return {"released": not self.plant.held}
+
+    def _advance(self) -> None:
+        for _ in range(self.steps):
+            step_under(self.plant, self.camera, self.thrust, self.torque, self.truth_every, log)
+
+    def run_once(self) -> None:
+        """One exchange: sensors out, PX4's actuator controls in, the physics steps of one period."""
+        plant, px4 = self.plant, self.px4
+        if self.paced and self.anchor is not None:
+            ahead = (plant.time_s - self.anchor[1]) - (time.perf_counter() - self.anchor[0])
+            if ahead > 0:
+                time.sleep(ahead)
+        send_gps = plant.k >= self.next_gps_k
+        _send_sensors(px4, plant, self.origin, send_gps, self.rng)
+        if px4.state_interval_us and plant.time_us >= self.next_state_us:
+            px4.conn.mav.hil_state_quaternion_send(*hil_state_quaternion(plant.time_us, plant.state, plant.imu_sample.accel_m_s2,
+                                                                         self.origin))
+            self.next_state_us = plant.time_us + px4.state_interval_us
+        if self.lockstep:
+            controls = px4.wait_controls(_RESEND_S)
+            if controls is None:
+                self.rejected("px4_silent", f"PX4 silent for {_RESEND_S:g} s at t={plant.time_s:.3f} s: sensors sent again", "waiting")
+                return
+        else:  # before PX4's first answer: at the wall clock
+            heard = px4.connected
+            controls = px4.wait_controls(self.hil_period_s if heard else _RESEND_S)
+            if controls is None and not heard:
+                return  # nobody there yet (or it just came: these sensors again): time does not move
             if controls is not None:
-                thrust, torque = wrench(geometry, motor_thrusts(controls.controls, max_thrust), rotors.arm_m, rotors.torque_ratio_m)
-            exchanges += 1
-            advance()
-        camera.flush_steps()
-        log.info("sitl-plant stopping at t=%.3f s: exchanges=%d rejected=%s touchdowns=%s", plant.time_s, exchanges,
-                 dict(rejected.counts), plant.touchdown_speeds_m_s)
-    return 0
+                self.lockstep, self.anchor = True, (time.perf_counter(), plant.time_s)
+                log.info("PX4's first actuator controls at t=%.3f s: lockstep from here%s", plant.time_s,
+                         ", paced at the wall clock" if self.paced else "")
+        if send_gps:
+            self.next_gps_k = (plant.k // self.gps_steps + 1) * self.gps_steps
+        if controls is not None:
+            rotors = plant.config.rotors
+            self.thrust, self.torque = wrench(self.geometry, motor_thrusts(controls.controls, self.max_thrust), rotors.arm_m,
+                                              rotors.torque_ratio_m)
+        self.exchanges += 1
+        self._advance()
+
+    def finish(self) -> str:
+        return f"exchanges={self.exchanges} rejected={dict(self.rejected.counts)} touchdowns={self.plant.touchdown_speeds_m_s}"
 
 
 def _send_sensors(px4: _Px4Link, plant: Plant, origin: tuple[float, float, float], with_gps: bool, rng) -> None:

@@ -38,31 +38,28 @@ configuration, 3 a port or endpoint could not be opened.
 from __future__ import annotations
 
 import argparse
-import dataclasses as dc
-import json
 import logging
 import select
-import signal
 import sys
 import time
 from contextlib import ExitStack
 
-import zenoh
-
-from ibvs_common import __version__, ros2_wire, topics
-from ibvs_common.health import StatusFile
-from ibvs_common.logs import add_verbosity_flags, configure_logging, level_of, log_event
-from ibvs_common.image_wire import CameraInfo, ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
-from ibvs_common.ros2_node import Ros2Node
-from ibvs_common.signing import signing_of
+from ibvs_common import __version__
+from ibvs_common.image_wire import ROS_COMPRESSED_FORMATS, ROS_PIXEL_FORMATS
+from ibvs_common.logs import add_verbosity_flags, configure_logging, level_of
+from ibvs_common.process import StopFlag, install_signals
+from ibvs_common.signing import Signing, signing_of
 from ibvs_common.tomlconfig import ConfigError
-from ibvs_common.zenoh_session import open_session
-from sitl_plant.config import PlantConfig, load_plant_config, with_autopilot_rules
+from sitl_plant.camera_publisher import CameraPublisher
+from sitl_plant.config import load_plant_config, with_autopilot_rules
+from sitl_plant.json_backend import ArduPilotJsonBackend
 from sitl_plant.mavlink_server import MavlinkServer
 from sitl_plant.plant import Plant
-from sitl_plant.step_record import encode_rows, step_row
+from sitl_plant.px4_hil_backend import Px4HilBackend
+from sitl_plant.serve_loop import serve
+from sitl_plant.step_record import step_row
 
-__all__ = ["main", "serve"]
+__all__ = ["main", "MavlinkBackend"]
 
 log = logging.getLogger("sitl_plant")
 _FIRST_STEP_REPEAT_S = 0.2
@@ -71,77 +68,6 @@ _IDLE_POLL_EVERY = 10
 """Lockstep steps that sent no IMU sample (a control rate below the physics rate) read their links
 only every this many steps: the exchanges read them anyway, and an empty read costs as much as a step."""
 _REALTIME_MAX_LAG_S = 0.5
-
-
-class CameraPublisher:
-    """Frames and intrinsics (this project's keys under ``<ns>/``, or a ROS 2 camera over
-    rmw_zenoh: :class:`~ibvs_common.camera_stream.CameraStream`), ground-truth pose, events, steps."""
-
-    def __init__(self, session: zenoh.Session, config: PlantConfig):
-        ns = config.zenoh.namespace.strip("/")
-        self.stream = config.frames.stream(ns)
-        self.jpeg_quality = config.frames.jpeg_quality
-        json_encoding = zenoh.Encoding("application/json")
-        # lockstep: a frame is never dropped for a busy link (the companion waits for announced
-        # frames); real time: a late frame is worth less than the next, as from a real camera
-        congestion = zenoh.CongestionControl.BLOCK if config.clock.mode == "lockstep" else zenoh.CongestionControl.DROP
-        self.ros2_node = None
-        if self.stream.encoding == "ros2":
-            self.ros2_node = Ros2Node(session, "sitl_plant_camera", domain_id=self.stream.domain_id)
-            self.image = self.ros2_node.publisher(self.stream.image, self.stream.image_type, congestion_control=congestion)
-            self.info = self.ros2_node.publisher(self.stream.info, ros2_wire.CAMERA_INFO, ros2_wire.DEFAULT_QOS)
-        else:
-            self.image = session.declare_publisher(self.stream.image, encoding=zenoh.Encoding("application/octet-stream"),
-                                                   congestion_control=congestion)
-            self.info = session.declare_publisher(self.stream.info, encoding=json_encoding)
-        self.truth = session.declare_publisher(topics.truth_pose(ns), encoding=json_encoding)
-        self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)
-        self.steps = session.declare_publisher(topics.truth_steps(ns), encoding=zenoh.Encoding("application/octet-stream"))
-        self.rows: list[list[float]] = []
-        cam = config.camera
-        self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px)
-        # JSON intrinsics carry no stamp: encoded once; a ROS 2 CameraInfo is stamped with each frame
-        self.info_payload = None if self.stream.encoding == "ros2" else self.stream.encode_info(self.camera_info)
-
-    def publish_frame(self, frame) -> None:
-        self.image.put(self.stream.encode(frame.image, frame.stamp_ns, frame.seq, self.jpeg_quality))
-        self.info.put(self.info_payload or self.stream.encode_info(self.camera_info, frame.stamp_ns))
-
-    def publish_truth(self, plant: Plant) -> None:
-        s = plant.state
-        self.truth.put(json.dumps({
-            "time_us": plant.time_us, "position_enu_m": s.position_m.tolist(), "velocity_enu_m_s": s.velocity_m_s.tolist(),
-            "quat_enu_flu": s.quat.tolist(), "omega_flu_rad_s": s.omega_rad_s.tolist(), "armed": plant.fc.armed,
-            "mode": plant.fc.mode.value, "on_ground": bool(plant.on_ground), "touchdown_speeds_m_s": plant.touchdown_speeds_m_s,
-            "thrust_n": plant.last_thrust_n, "torque_nm": list(map(float, plant.last_torque_nm)),
-            "saturated_steps": plant.saturated_steps, "frames_published": plant.frame_seq,
-            "setpoints_received": plant.fc.setpoints_received, "failsafe_count": plant.fc.failsafe_count,
-            "release_time_us": plant.release_time_us,
-        }).encode())
-
-    def record_step(self, row: list[float], batch: int) -> None:
-        """Collect a :mod:`sitl_plant.step_record` row; publish every ``batch`` rows."""
-        self.rows.append(row)
-        if len(self.rows) >= batch:
-            self.flush_steps()
-
-    def flush_steps(self) -> None:
-        if self.rows:
-            self.steps.put(encode_rows(self.rows))
-            self.rows = []
-
-    def publish_event(self, time_us: int, text: str) -> None:
-        self.events.put(json.dumps({"time_us": time_us, "text": text}).encode())
-
-
-class StopFlag:
-    """Signal handlers only set this flag; the loop checks it."""
-
-    def __init__(self):
-        self.requested = False
-
-    def __call__(self, signum, frame):
-        self.requested = True
 
 
 def _wait(server: MavlinkServer, timeout_s: float, idle=lambda: None) -> None:
@@ -235,63 +161,61 @@ class LockstepPacer:
             self.free_running = False
 
 
-def serve(config: PlantConfig, stop: StopFlag, duration_s: float | None = None, status_file: str | None = None) -> int:
-    """Run the plant until ``stop.requested`` or ``duration_s`` of sim time; ``status_file`` is
-    rewritten about once a second while the loop steps (a container's HEALTHCHECK reads it)."""
-    config = with_autopilot_rules(config)
-    plant = Plant(config)
-    status = StatusFile(status_file, "sitl-plant")
+class MavlinkBackend:
+    """The serve loop's strategy (:class:`sitl_plant.serve_loop.Backend`) with the plant as the
+    flight controller: one physics step per :meth:`run_once`, paced by the clock (module docstring)."""
 
-    def report() -> None:
-        if status.due():
-            status.update(sim_time_s=round(plant.time_s, 3), armed=plant.fc.armed, mode=plant.fc.mode.value)
+    def __init__(self, plant: Plant, signing: Signing | None = None):
+        self.plant, self.signing = plant, signing
+        self.truth_every = max(1, round(1.0 / (plant.config.telemetry.position_rate_hz * plant.step_s)))
 
-    m = config.mavlink
-    signing = signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")
-    truth_every = max(1, round(1.0 / (config.telemetry.position_rate_hz * plant.step_s)))
-    with ExitStack() as stack:
-        try:
-            session = stack.enter_context(open_session(config.zenoh.mode, config.zenoh.listen, config.zenoh.connect, config.zenoh.config_file))
-            server = MavlinkServer(config.mavlink.urls, plant, signing, config.mavlink.gcs_urls)
-        except Exception as exc:  # zenoh and sockets raise many types for a busy port
-            log.error("cannot open endpoints: %s", exc)
-            return 3
-        stack.callback(server.close)
-        camera = CameraPublisher(session, config)
-        server.event_listeners.append(camera.publish_event)
+    def open(self, stack: ExitStack) -> None:
+        m = self.plant.config.mavlink
+        self.server = MavlinkServer(m.urls, self.plant, self.signing, m.gcs_urls)
+        stack.callback(self.server.close)
+
+    def start(self, camera: CameraPublisher, stop: StopFlag, report) -> str:
+        config, plant = self.plant.config, self.plant
+        self.camera = camera
+        self.server.event_listeners.append(camera.publish_event)
         if config.clock.mode == "lockstep":
-            pacer = LockstepPacer(server, plant.step_s, config.clock.lockstep_timeout_s, stop, report,
-                                  setpoints_matter=plant.setpoints_matter)
+            self.pacer = LockstepPacer(self.server, plant.step_s, config.clock.lockstep_timeout_s, stop, report,
+                                       setpoints_matter=plant.setpoints_matter)
         else:
-            pacer = RealtimePacer(server, plant.step_s, stop, report)
-        log.info("sitl-plant up: autopilot=%s clock=%s mavlink=%s gcs=%s zenoh=%s listen=%s connect=%s case=%s",
-                 config.mavlink.autopilot, config.clock.mode, ",".join(config.mavlink.urls), ",".join(config.mavlink.gcs_urls) or "none", config.zenoh.namespace,
-                 ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
-        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
-            frame = plant.render() if plant.frame_due() else None
+            self.pacer = RealtimePacer(self.server, plant.step_s, stop, report)
+        m = config.mavlink
+        return f"autopilot={m.autopilot} clock={config.clock.mode} mavlink={','.join(m.urls)} gcs={','.join(m.gcs_urls) or 'none'}"
 
-            def publish(repeat: int = 0, frame=frame, k=plant.k):
-                if frame is not None:
-                    if repeat:  # the same step again, its frame with fresh noise
-                        frame = plant.render(repeat)
-                    camera.publish_frame(frame)
-                    server.camera_trigger(plant.time_us, frame.seq)
-                server.send_step()
-                if k % truth_every == 0:
-                    camera.publish_truth(plant)
+    def status(self) -> dict:
+        return {"armed": self.plant.fc.armed, "mode": self.plant.fc.mode.value}
 
-            with server.one_write_per_link():
-                publish()
-            report()
-            pacer.wait_step(plant.k, publish)
-            began_s, state = plant.time_s, plant.state
-            plant.advance()
-            camera.record_step(step_row(began_s, state, plant), truth_every)
-        camera.flush_steps()
-        server.send_statustexts()
-        log.info("sitl-plant stopping at t=%.3f s: setpoints=%d rejected=%s touchdowns=%s",
-                 plant.time_s, plant.fc.setpoints_received, dict(server.rejected.counts), plant.touchdown_speeds_m_s)
-    return 0
+    def run_once(self) -> None:
+        """One physics step: the frame and telemetry due, the pacer's wait (handling input), the step."""
+        plant, server, camera = self.plant, self.server, self.camera
+        frame = plant.render() if plant.frame_due() else None
+
+        def publish(repeat: int = 0, frame=frame, k=plant.k):
+            if frame is not None:
+                if repeat:  # the same step again, its frame with fresh noise
+                    frame = plant.render(repeat)
+                camera.publish_frame(frame)
+                server.camera_trigger(plant.time_us, frame.seq)
+            server.send_step()
+            if k % self.truth_every == 0:
+                camera.publish_truth(plant)
+
+        with server.one_write_per_link():
+            publish()
+        self.pacer.wait_step(plant.k, publish)
+        began_s, state = plant.time_s, plant.state
+        plant.advance()
+        camera.record_step(step_row(began_s, state, plant), self.truth_every)
+
+    def finish(self) -> str:
+        self.server.send_statustexts()
+        plant = self.plant
+        return (f"setpoints={plant.fc.setpoints_received} rejected={dict(self.server.rejected.counts)} "
+                f"touchdowns={plant.touchdown_speeds_m_s}")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -334,62 +258,39 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _apply_flags(config: PlantConfig, args) -> PlantConfig:
-    if args.mavlink:
-        config = dc.replace(config, mavlink=dc.replace(config.mavlink, urls=tuple(args.mavlink)))
-    if args.gcs or args.no_gcs:
-        config = dc.replace(config, mavlink=dc.replace(config.mavlink, gcs_urls=tuple(args.gcs or ())))
-    if args.autopilot:
-        config = dc.replace(config, mavlink=dc.replace(config.mavlink, autopilot=args.autopilot))
-    if args.signing_key:
-        config = dc.replace(config, mavlink=dc.replace(config.mavlink, signing_key_file=args.signing_key))
-    if args.clock:
-        config = dc.replace(config, clock=dc.replace(config.clock, mode=args.clock))
-    z = config.zenoh
-    if args.zenoh_listen is not None:
-        z = dc.replace(z, listen=tuple(args.zenoh_listen))
-    if args.zenoh_connect is not None:
-        z = dc.replace(z, connect=tuple(args.zenoh_connect))
-    if args.zenoh_mode:
-        z = dc.replace(z, mode=args.zenoh_mode)
-    if z.mode == "client" and args.zenoh_listen is None:
-        z = dc.replace(z, listen=())  # a client only connects
-    if args.namespace:
-        z = dc.replace(z, namespace=args.namespace)
-    config = dc.replace(config, zenoh=z)
-    if args.frame_encoding:
-        config = dc.replace(config, frames=dc.replace(config.frames, encoding=args.frame_encoding))
-    if args.ros2_format:
-        config = dc.replace(config, frames=dc.replace(config.frames, ros2_format=args.ros2_format))
-    return config
+def _overrides(args) -> dict[str, dict]:
+    """The command line's flags as config overrides (a flag not given changes nothing)."""
+    client_only = args.zenoh_mode == "client" and args.zenoh_listen is None
+    return {
+        "mavlink": {"urls": args.mavlink, "gcs_urls": [] if args.no_gcs else args.gcs, "autopilot": args.autopilot,
+                    "signing_key_file": args.signing_key},
+        "clock": {"mode": args.clock},
+        "zenoh": {"listen": [] if client_only else args.zenoh_listen, "connect": args.zenoh_connect, "mode": args.zenoh_mode,
+                  "namespace": args.namespace},
+        "frames": {"encoding": args.frame_encoding, "ros2_format": args.ros2_format},
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_logging(level_of(args), args.log_file)
     try:
-        config = _apply_flags(load_plant_config(args.config, args.case), args)
+        config = with_autopilot_rules(load_plant_config(args.config, args.case, _overrides(args)))
         m = config.mavlink
-        signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")  # a bad key or state: exit 2
+        signing = signing_of(m.signing_key_file, m.signing_state_file, m.signing_unsigned, "plant")  # read once; bad: exit 2
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2
     stop = StopFlag()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGHUP, lambda signum, frame: log_event(
-        log, "sighup", logging.WARNING, action="ignored", reason="the plant has no reloadable settings; restart it to apply a new config"))
+    install_signals(stop, log, "the plant has no reloadable settings; restart it to apply a new config")
+    plant = Plant(config)
     if args.physics_backend == "ardupilot-json":
-        from sitl_plant.json_backend import serve_ardupilot_json
-
-        return serve_ardupilot_json(config, stop, CameraPublisher, args.json_address, args.json_port, args.frame,
-                                    args.duration, args.status_file)
-    if args.physics_backend == "px4-hil":
-        from sitl_plant.px4_hil_backend import serve_px4_hil
-
-        return serve_px4_hil(config, stop, CameraPublisher, args.hil_address, args.hil_port, args.frame, args.duration,
-                             args.status_file)
-    return serve(config, stop, args.duration, args.status_file)
+        backend = ArduPilotJsonBackend(plant, args.json_address, args.json_port, args.frame)
+    elif args.physics_backend == "px4-hil":
+        backend = Px4HilBackend(plant, args.hil_address, args.hil_port, args.frame)
+    else:
+        backend = MavlinkBackend(plant, signing)
+    return serve(plant, backend, stop, args.duration, args.status_file)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ from companion.config import load_companion_config
 from companion.gravity import ComplementaryGravity, gravity_from_attitude
 from ibvs_common.frames import quat_from_euler, quat_integrate
 from companion.setpoints import OutputConfig, RateCommand, SetpointMapper, TorqueCommand
-from companion.supervisor import FailsafeConfig, StartupConfig, State, Supervisor
+from companion.supervisor import FailsafeConfig, Output, Request, StartupConfig, State, Supervisor
 from ibvs_common.tomlconfig import ConfigError
 from tests.conftest import ROOT
 
@@ -20,23 +20,23 @@ def _supervisor(arm=True):
 
 def test_start_up_sequence_waits_streams_then_asks_offboard_and_arm():
     sup = _supervisor()
-    assert sup.tick(0.0, 0.0, False).output == "none"  # no FCU yet
+    assert sup.tick(0.0, 0.0, False).output is Output.NONE  # no FCU yet
     sup.on_fcu_heartbeat(0.0)
-    assert sup.state == State.WAIT_FEATURES and sup.tick(0.0, None, False).output == "none"
-    assert sup.tick(0.1, 0.0, False).output == "control" and sup.state == State.STREAMING
+    assert sup.state == State.WAIT_FEATURES and sup.tick(0.0, None, False).output is Output.NONE
+    assert sup.tick(0.1, 0.0, False).output is Output.CONTROL and sup.state == State.STREAMING
     assert sup.tick(0.9, 0.01, False).requests == ()
     d = sup.tick(1.1, 0.01, False)
-    assert d.requests == ("offboard",) and sup.state == State.OFFBOARD_PENDING
+    assert d.requests == (Request.OFFBOARD,) and sup.state == State.OFFBOARD_PENDING
     assert sup.tick(1.2, 0.01, False).requests == ()  # no retry before retry_s
-    assert sup.tick(1.7, 0.01, False).requests == ("offboard",)  # retried
-    sup.on_ack("offboard", True, 1.7)
+    assert sup.tick(1.7, 0.01, False).requests == (Request.OFFBOARD,)  # retried
+    sup.on_ack(Request.OFFBOARD, True)
     assert sup.state == State.OFFBOARD_PENDING  # an ACK is not the mode: the heartbeat must show it
-    assert sup.tick(1.71, 0.0, False).requests == ("heartbeat",)
+    assert sup.tick(1.71, 0.0, False).requests == (Request.HEARTBEAT,)
     sup.on_fcu_heartbeat(1.72, offboard=True)
-    assert sup.tick(1.72, 0.0, False).requests == ("arm",)
-    sup.on_ack("arm", True, 1.73)
+    assert sup.tick(1.72, 0.0, False).requests == (Request.ARM,)
+    sup.on_ack(Request.ARM, True)
     assert sup.state == State.ARM_PENDING  # nor is an armed ACK the armed state
-    assert sup.tick(1.74, 0.0, False).requests == ("heartbeat",)
+    assert sup.tick(1.74, 0.0, False).requests == (Request.HEARTBEAT,)
     sup.on_fcu_heartbeat(1.75, offboard=True, armed=True)
     assert sup.state == State.ACTIVE and sup.tick(1.76, 0.0, False).requests == ()
 
@@ -46,12 +46,12 @@ def test_an_acknowledged_arming_the_heartbeat_does_not_show_is_asked_again():
     sup.on_fcu_heartbeat(0.0)
     sup.tick(0.0, 0.0, False)
     sup.tick(1.1, 0.0, False)
-    sup.on_ack("offboard", True, 1.1)
+    sup.on_ack(Request.OFFBOARD, True)
     sup.on_fcu_heartbeat(1.2, offboard=True, armed=False)
-    assert sup.tick(1.2, 0.0, False).requests == ("arm",)
-    sup.on_ack("arm", True, 1.25)
+    assert sup.tick(1.2, 0.0, False).requests == (Request.ARM,)
+    sup.on_ack(Request.ARM, True)
     sup.on_fcu_heartbeat(1.3, offboard=True, armed=False)  # acknowledged, yet still disarmed
-    assert sup.state == State.ARM_PENDING and sup.tick(1.8, 0.0, False).requests == ("arm",)
+    assert sup.state == State.ARM_PENDING and sup.tick(1.8, 0.0, False).requests == (Request.ARM,)
 
 
 def test_an_acknowledged_mode_the_heartbeat_does_not_show_is_asked_again():
@@ -59,11 +59,11 @@ def test_an_acknowledged_mode_the_heartbeat_does_not_show_is_asked_again():
     sup = _supervisor()
     sup.on_fcu_heartbeat(0.0)
     sup.tick(0.0, 0.0, False)
-    assert sup.tick(1.1, 0.0, False).requests == ("offboard",)
-    sup.on_ack("offboard", True, 1.1)
-    assert sup.tick(1.2, 0.0, False).requests == ("heartbeat",)
+    assert sup.tick(1.1, 0.0, False).requests == (Request.OFFBOARD,)
+    sup.on_ack(Request.OFFBOARD, True)
+    assert sup.tick(1.2, 0.0, False).requests == (Request.HEARTBEAT,)
     sup.on_fcu_heartbeat(1.3, offboard=False)
-    assert sup.state == State.OFFBOARD_PENDING and sup.tick(1.7, 0.0, False).requests == ("offboard",)
+    assert sup.state == State.OFFBOARD_PENDING and sup.tick(1.7, 0.0, False).requests == (Request.OFFBOARD,)
     sup.on_fcu_heartbeat(1.8)  # a heartbeat that cannot tell the mode changes nothing
     assert sup.state == State.OFFBOARD_PENDING
 
@@ -72,11 +72,11 @@ def test_stale_or_rejected_features_hold_then_land():
     sup = _supervisor()
     sup.on_fcu_heartbeat(0.0)
     sup.tick(0.0, 0.0, False)
-    assert sup.tick(0.1, 0.1, True).output == "hold"  # a rejected frame
-    assert sup.tick(0.3, 0.25, False).output == "hold"  # older than 200 ms
-    assert sup.tick(0.4, 0.0, False).output == "control"
+    assert sup.tick(0.1, 0.1, True).output is Output.HOLD  # a rejected frame
+    assert sup.tick(0.3, 0.25, False).output is Output.HOLD  # older than 200 ms
+    assert sup.tick(0.4, 0.0, False).output is Output.CONTROL
     d = sup.tick(3.0, 2.1, False)
-    assert d.output == "none" and d.requests == ("land",) and sup.state == State.LANDING
+    assert d.output is Output.NONE and d.requests == (Request.LAND,) and sup.state == State.LANDING
 
 
 def test_fcu_heartbeats_are_timed_in_the_fcus_clock_and_its_link_in_wall_time():
@@ -107,13 +107,13 @@ def test_fcu_loss_restart_and_stop():
     sup.check_fcu(2.9)
     assert sup.state == State.STREAMING
     sup.check_fcu(3.1)
-    assert sup.state == State.WAIT_FCU and sup.tick(0.1, 0.0, False).output == "none"
+    assert sup.state == State.WAIT_FCU and sup.tick(0.1, 0.0, False).output is Output.NONE
     sup.on_fcu_heartbeat(4.0)
     sup.tick(0.2, 0.0, False)
     sup.on_fcu_restart()
     assert sup.state == State.WAIT_FEATURES
     sup.tick(0.3, 0.0, False)
-    assert sup.stop() == ("land",) and sup.state == State.STOPPED
+    assert sup.stop() == (Request.LAND,) and sup.state == State.STOPPED
     assert _supervisor().stop() == ()
 
 

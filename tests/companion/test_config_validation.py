@@ -12,7 +12,7 @@ from ibvs_common.tomlconfig import ConfigError
 
 @pytest.mark.parametrize("table, line, says", [
     ("camera", "fx_px = 0.0", "fx_px and fy_px must be finite and > 0"),
-    ("camera", "width_px = 0", "width_px and height_px must be >= 1"),
+    ("camera", "width_px = 0", "width_px and height_px must be in 1-4096"),
     ("camera", "cx_px = inf", "must be finite"),
     ("target", "s_star = [0.0, 0.0, inf, 0.0]", "s_star must be 4 finite values"),
     ("target", "z_star_m = 0.0", "z_star_m and a_star must be finite and > 0"),

@@ -1,26 +1,36 @@
 """The control step and the daemon's logic above the FCU link, without MAVLink, Zenoh or processes.
 
-The daemon's :class:`Companion` is driven here through an in-memory link that records what it
-would send; the MAVLink link itself is tested against real pymavlink peers in
+The daemon's :class:`~companion.fcu_shell.FcuShell` is driven here through an in-memory link that
+records what it would send; the MAVLink link itself is tested against real pymavlink peers in
 ``test_companion_daemon.py``.
 """
 
 import dataclasses
+import logging
 
 import numpy as np
 import pytest
 
 from companion.config import load_companion_config
 from companion.control_step import ControlStep, ImuSample
-from companion.daemon import Companion
+from companion.fcu_shell import FcuShell
+from companion.feature_store import FeatureStore
 from companion.fcu_link import Attitude, BadInput, CommandAck, Heartbeat
 from ibvs_common.frames import quat_from_euler
 from companion.setpoints import RateCommand, TorqueCommand
+from companion.supervisor import Output, Request, State
 from companion.vision import PointMeasurement, Rejected
+from ibvs_common.logs import OnceLog
 from ibvs_sitl.run_configs import companion_config_for
 
 LEVEL = quat_from_euler(0.0, 0.0, 0.0)
 REST_ACCEL = np.array([0.0, 0.0, 9.81])
+
+
+def Companion(config):
+    """The daemon's FCU shell with a feature store of its own."""
+    once = OnceLog(logging.getLogger("ibvs_companion"))
+    return FcuShell(config, FeatureStore(once), once)
 
 
 def _imu(time_us, gyro=(0.0, 0.0, 0.0)):
@@ -40,7 +50,7 @@ def goal_points(case1):
 def _streaming(config, points, until_us=1_500_000):
     """A step fed one valid frame at t = 0 and heartbeats, stepped at 1 kHz up to ``until_us``."""
     step = ControlStep(config)
-    step.supervisor.on_fcu_heartbeat(0.0)
+    step.on_heartbeat(0.0, None, None)
     results = [step.step(_imu(t), LEVEL, PointMeasurement(points, t * 1000), False, 1 + t // 33_000)
                for t in range(0, until_us, 1000)]
     return step, results
@@ -49,7 +59,7 @@ def _streaming(config, points, until_us=1_500_000):
 def test_at_the_goal_the_step_streams_hover_thrust_and_no_torque(config, goal_points):
     step, results = _streaming(config, goal_points, 200_000)
     command = results[-1].command
-    assert results[-1].output == "control" and isinstance(command, RateCommand)
+    assert results[-1].output is Output.CONTROL and isinstance(command, RateCommand)
     assert command.thrust_norm == pytest.approx(0.9 * 9.81 / config.output.thrust_max_n, rel=1e-6)
     np.testing.assert_allclose(command.rates_frd_rad_s, 0.0, atol=1e-9)  # gyro 0, torque 0 -> rates 0
 
@@ -57,11 +67,11 @@ def test_at_the_goal_the_step_streams_hover_thrust_and_no_torque(config, goal_po
 def test_start_up_streams_then_asks_offboard_once_then_arms_after_the_ack(config, goal_points):
     step, results = _streaming(config, goal_points)
     requests = [(i, r.requests) for i, r in enumerate(results) if r.requests]
-    assert requests[0] == (1200, ("offboard",))  # after stream_before_offboard_s = 1.2 s of stream
-    assert all(r == ("offboard",) for _, r in requests)  # retried every retry_s until answered
-    step.supervisor.on_ack("offboard", True, 1.5)
-    step.supervisor.on_fcu_heartbeat(1.5, offboard=True)
-    assert step.step(_imu(1_500_000), LEVEL, None, False, 999).requests == ("arm",)
+    assert requests[0] == (1200, (Request.OFFBOARD,))  # after stream_before_offboard_s = 1.2 s of stream
+    assert all(r == (Request.OFFBOARD,) for _, r in requests)  # retried every retry_s until answered
+    step.on_ack(Request.OFFBOARD, True)
+    step.on_heartbeat(1.5, True, None)
+    assert step.step(_imu(1_500_000), LEVEL, None, False, 999).requests == (Request.ARM,)
 
 
 def test_a_displaced_vehicle_is_commanded_to_pitch_back(config, case1):
@@ -83,24 +93,24 @@ def test_features_are_computed_once_per_new_frame(config, goal_points):
 
 def test_feature_age_comes_from_the_frame_stamp_not_from_when_it_was_seen(config, goal_points):
     step = ControlStep(config)
-    step.supervisor.on_fcu_heartbeat(0.0)
+    step.on_heartbeat(0.0, None, None)
     for t in range(0, 1_000_000, 1000):  # streaming on fresh frames
         step.step(_imu(t), LEVEL, PointMeasurement(goal_points, t * 1000), False, t // 1000 + 1)
     # a frame exposed 0.3 s ago arrives now: older than stale_hold_s (0.2 s) -> hold, not control
     old = PointMeasurement(goal_points, 700_000 * 1000)
-    assert step.step(_imu(1_000_000), LEVEL, old, False, 5000).output == "hold"
+    assert step.step(_imu(1_000_000), LEVEL, old, False, 5000).output is Output.HOLD
     receipt = dataclasses.replace(config, clock=dataclasses.replace(config.clock, frame_stamps="receipt"))
     step = ControlStep(receipt)
-    step.supervisor.on_fcu_heartbeat(0.0)
+    step.on_heartbeat(0.0, None, None)
     for t in range(0, 1_000_000, 1000):
         step.step(_imu(t), LEVEL, PointMeasurement(goal_points, t * 1000), False, t // 1000 + 1)
-    assert step.step(_imu(1_000_000), LEVEL, old, False, 5000).output == "control"
+    assert step.step(_imu(1_000_000), LEVEL, old, False, 5000).output is Output.CONTROL
 
 
 def test_a_rejected_frame_holds_level_at_hover_thrust(config, goal_points):
     step, _ = _streaming(config, goal_points, 100_000)
     result = step.step(_imu(100_000, gyro=(0.1, 0.0, 0.0)), LEVEL, None, True, 4)
-    assert result.output == "hold"
+    assert result.output is Output.HOLD
     assert result.command.thrust_norm == pytest.approx(0.9 * 9.81 / config.output.thrust_max_n, rel=1e-6)
 
 
@@ -113,20 +123,20 @@ def test_nan_gyro_sends_nothing_and_says_why(config, goal_points):
 def test_degenerate_points_are_rejected_and_hold(config):
     collinear = np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [0.3, 0.0]])
     step = ControlStep(config)
-    step.supervisor.on_fcu_heartbeat(0.0)
+    step.on_heartbeat(0.0, None, None)
     result = step.step(_imu(0), LEVEL, PointMeasurement(collinear, 0), False, 1)
     assert result.problem[0] == "degenerate_points" and result.command is None
 
 
 def test_a_clock_jump_back_restarts_the_start_up(config, goal_points):
     step, _ = _streaming(config, goal_points)
-    step.supervisor.on_ack("offboard", True, 1.5)
-    step.supervisor.on_fcu_heartbeat(1.5, offboard=True)
-    step.supervisor.on_ack("arm", True, 1.5)
-    step.supervisor.on_fcu_heartbeat(1.5, offboard=True, armed=True)
-    assert step.supervisor.state.value == "ACTIVE"
+    step.on_ack(Request.OFFBOARD, True)
+    step.on_heartbeat(1.5, True, None)
+    step.on_ack(Request.ARM, True)
+    step.on_heartbeat(1.5, True, True)
+    assert step.state is State.ACTIVE
     step.step(_imu(0), LEVEL, None, False, 999)  # the FC rebooted: its clock starts again
-    assert step.supervisor.state.value == "WAIT_FEATURES"
+    assert step.state is State.WAIT_FEATURES
 
 
 class MemoryLink:
@@ -171,12 +181,12 @@ def test_the_daemon_logic_flies_the_start_up_and_stamps_setpoints_with_the_imu_t
         companion.handle(link, _imu(t), 0.0)
     assert link.setpoints[0][0] == 0 and link.setpoints[-1][0] == 1_299_000  # one per IMU sample, its stamp
     assert len(link.setpoints) == 1300
-    assert link.requests == ["streams", "offboard"]  # streams asked on the first heartbeat
-    companion.handle(link, CommandAck("offboard", True, 0), 0.0)
+    assert link.requests == [Request.STREAMS, Request.OFFBOARD]  # streams asked on the first heartbeat
+    companion.handle(link, CommandAck(Request.OFFBOARD, True, 0), 0.0)
     companion.handle(link, _imu(1_300_000), 0.0)
     companion.handle(link, Heartbeat("px4", offboard=True, armed=False), 0.0)
     companion.handle(link, _imu(1_301_000), 0.0)
-    assert link.requests == ["streams", "offboard", "heartbeat", "arm"]
+    assert link.requests == [Request.STREAMS, Request.OFFBOARD, Request.HEARTBEAT, Request.ARM]
     assert any("STREAMING" in s for s in link.statuses) and companion.once.counts["bad_fcu_input_bad_CRC"] == 1
 
 
@@ -190,7 +200,7 @@ def test_the_daemon_lands_on_stop_only_when_flying(config, goal_points):
     flying.store.put(PointMeasurement(goal_points, 0))
     flying.handle(link, _imu(0), 0.0)
     flying.shutdown(link)
-    assert link.requests == ["streams", "land"]
+    assert link.requests == [Request.STREAMS, Request.LAND]
 
 
 def test_rejected_frames_are_counted_and_logged_once(config, caplog):
@@ -206,7 +216,7 @@ def test_the_heartbeat_timeout_stops_streaming_then_the_link_is_reopened_while_s
     companion.handle(link, Heartbeat(), 0.0)
     timeout = config.failsafe.fcu_timeout_s
     companion.tick(link, timeout + 0.1)  # silent for a timeout: stop streaming, reopen (a new address, maybe)
-    assert companion.step.supervisor.state.value == "WAIT_FCU" and link.reopened == 1
+    assert companion.step.state is State.WAIT_FCU and link.reopened == 1
     companion.tick(link, timeout + 0.5)
     assert link.reopened == 1
     companion.tick(link, 2 * timeout + 0.2)  # and again every timeout while it stays silent
@@ -259,7 +269,7 @@ def test_a_frame_stamped_ahead_of_the_fcus_clock_is_refused_not_fresh_for_good(c
     step, _ = _streaming(config, goal_points, 300_000)
     future = PointMeasurement(goal_points, 10_000_000 * 1000)  # t = 10 s, the FC at 0.3 s
     result = step.step(_imu(300_000), LEVEL, future, False, 999)
-    assert result.problem[0] == "frame_from_the_future" and result.output == "hold"
+    assert result.problem[0] == "frame_from_the_future" and result.output is Output.HOLD
     for t in range(301_000, 2_600_000, 1000):  # no valid frame after: stale, so LAND, as without it
         result = step.step(_imu(t), LEVEL, future, False, 999)
-    assert step.supervisor.state.value == "LANDING"
+    assert step.state is State.LANDING

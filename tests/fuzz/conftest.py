@@ -7,7 +7,9 @@ targets' memory stays flat (:func:`memory_growth_mb`).
 """
 
 import os
+from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 
 from ibvs_sitl.soak import sample_process
@@ -42,3 +44,13 @@ def memory_growth_mb(run, inputs: list) -> float:
     for value in inputs[warm:]:
         run(value)
     return sample_process(os.getpid()).rss_mb - before
+
+
+_HERE = Path(__file__).parent
+
+
+def pytest_collection_modifyitems(items):
+    """Every test of the fuzz suite is a ``property`` test (out of the unit layer)."""
+    for item in items:
+        if _HERE in Path(item.fspath).parents:
+            item.add_marker(pytest.mark.property)

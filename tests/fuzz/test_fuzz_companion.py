@@ -44,7 +44,7 @@ def target():
     port = free_port()
     link = MavlinkFcuLink(MavlinkConfig(url=f"udpin:127.0.0.1:{port}"))
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    companion = Companion(load_companion_config(None, environ={}))
+    companion = Companion(load_companion_config(None, environ={})).fcu
     yield link, sender, ("127.0.0.1", port), companion
     sender.close()
     link.close()

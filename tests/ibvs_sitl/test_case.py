@@ -50,7 +50,7 @@ def _write(tmp_path, text):
         ("[sensing]\nnoise_px = nan\n", "NaN"),
         ("[landmarks]\npoints_m = [[0.0, 0.0, 0.0]]\n", "at least 3 landmarks"),
         ("[timing = 3\n", "invalid TOML"),
-        ("[timing]\ncontrol_rate_hz = 300.0\n", r"\[timing\].*control_rate_hz must be 0 or the physics rate"),
+        ("[timing]\ncontrol_rate_hz = 300.0\n", r"\[timing\].*control_rate_hz must be the physics rate"),
     ],
 )
 def test_bad_case_files_raise_config_error_naming_the_key(tmp_path, text, message):

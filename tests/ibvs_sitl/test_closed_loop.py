@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ibvs_sitl.case import Pose
-from ibvs_sitl.closed_loop import simulate
+from companion.supervisor import State
+from ibvs_sitl.closed_loop import InProcessRun, simulate
 
 pytestmark = pytest.mark.simulation  # whole in-process runs, seconds each
 
@@ -116,3 +117,37 @@ def test_the_far_start_on_saturating_rotors_converges_with_body_rates_at_250_hz(
 
     run = simulate(load_case(CASES / "case-far.toml"))
     assert convergence_time(run) is not None and run.position_error_m[-1] < 0.05
+
+
+def _released(run, timeout_s=10.0):
+    while run.plant.release_time_us is None:
+        assert run.plant.time_s < timeout_s, run.shell.step.state
+        run.advance()
+
+
+def test_in_process_the_daemons_shell_answers_a_repeated_imu_sample_with_the_same_setpoint(case1):
+    # a lockstep-only behaviour of the daemon (the plant resends a sample it got no answer to),
+    # happening in process because the in-process loop runs the daemon's own FCU shell
+    run = InProcessRun(case1)
+    _released(run)
+    for _ in range(40):
+        run.advance()
+    applied = []
+    original = run.plant.fc.on_setpoint
+    run.plant.fc.on_setpoint = lambda sp, now_s: applied.append(sp) or original(sp, now_s)
+    run.link.resend_imu()
+    for event in run.link.receive(0.0):
+        run.shell.handle(run.link, event, run.plant.time_s)
+    run.link.resend_imu()
+    run.advance()  # the resent sample first, then this step's own telemetry
+    assert run.shell.repeated_samples == 2 and len(applied) >= 2
+    assert np.array_equal(applied[0].rates_flu_rad_s, applied[1].rates_flu_rad_s)
+    assert applied[0].thrust_norm == applied[1].thrust_norm
+
+
+def test_in_process_start_up_asks_the_streams_then_offboard_and_arming_confirmed_by_heartbeats(case1):
+    run = InProcessRun(case1)
+    _released(run)
+    assert run.shell.step.state is State.ACTIVE and run.plant.fc.armed
+    assert run.shell.flight_stack == "px4"
+    assert run.link.streams.every["HIGHRES_IMU"] == 4  # the streams request asked for the 250 Hz control rate
