@@ -50,5 +50,9 @@ class FeatureStore:
             return self.latest, self.last_rejected, self.version
 
     def wait_processed(self, stamp_ns: int, timeout_s: float) -> bool:
+        """Wait until the frame stamped ``stamp_ns`` (or a later one) has been processed; False if
+        it has not within ``timeout_s``."""
+        if self.processed_stamp_ns >= stamp_ns:  # already: no lock needed to read one int
+            return True
         with self._cond:
             return self._cond.wait_for(lambda: self.processed_stamp_ns >= stamp_ns, timeout_s)

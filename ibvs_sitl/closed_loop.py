@@ -84,11 +84,13 @@ class InProcessRun:
         if p.frame_due():
             self._frame()
         link.publish_step()
-        now_s = p.time_s
-        for event in link.receive(0.0):
-            shell.handle(link, event, now_s)
+        events = link.receive(0.0)
+        if events:
+            now_s = p.time_s
+            for event in events:
+                shell.handle(link, event, now_s)
         if p.k % self._tick_every == 0:
-            shell.tick(link, now_s)
+            shell.tick(link, p.time_s)
         p.advance()
 
 

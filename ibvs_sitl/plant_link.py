@@ -61,12 +61,14 @@ class PlantLink:
     def publish_step(self) -> bool:
         """The telemetry due at the plant's current step, in the server's order; True if it held an
         IMU sample (the companion answers it)."""
-        p, k, due = self.plant, self.plant.k, self.streams.due
-        if due("HEARTBEAT", k):
+        p, every = self.plant, self.streams.every
+        k = p.k
+        heartbeat, attitude, imu = every["HEARTBEAT"], every["ATTITUDE_QUATERNION"], every["HIGHRES_IMU"]
+        if heartbeat and k % heartbeat == 0:
             self._pending.append(self._heartbeat())
-        if due("ATTITUDE_QUATERNION", k):
+        if attitude and k % attitude == 0:
             self._pending.append(Attitude(p.reported_quat))
-        if due("HIGHRES_IMU", k):
+        if imu and k % imu == 0:
             imu = p.imu_sample
             self._last_imu = ImuSample(p.time_us, imu.gyro_rad_s, imu.accel_m_s2)
             self._pending.append(self._last_imu)
@@ -120,7 +122,9 @@ class PlantLink:
 
     def receive(self, timeout_s: float) -> list[FcuEvent]:
         """Every event since the last call (never waits: the loop steps the plant)."""
-        events, self._pending = self._pending, []
+        events = self._pending
+        if events:
+            self._pending = []
         return events
 
     def reopen(self) -> None:

@@ -62,18 +62,20 @@ def vehicle_command(plant: Plant, personality: Personality, command: int, params
 def attitude_target(personality: Personality, type_mask: int, q_ned_frd, rates_frd_rad_s, thrust: float) -> Setpoint | str:
     """SET_ATTITUDE_TARGET's fields as a setpoint, or why they are none: type_mask 128 body rates
     + thrust; 7 attitude + thrust; 0 attitude, body rates fed forward and thrust."""
-    values = [*q_ned_frd, *rates_frd_rad_s, thrust]
-    if not all(math.isfinite(v) for v in values):
+    roll, pitch, yaw = (float(v) for v in rates_frd_rad_s)  # plain floats: the 250 Hz-1 kHz path
+    thrust = float(thrust)
+    finite = math.isfinite
+    if not (finite(roll) and finite(pitch) and finite(yaw) and finite(thrust) and all(map(finite, q_ned_frd))):
         return "non-finite SET_ATTITUDE_TARGET"
-    rates = np.array(rates_frd_rad_s, dtype=float)
     if type_mask & 128:
         if type_mask & 0b11 and personality.rates_need_roll_pitch:
             # PX4's mavlink_receiver takes body rates only with both the roll- and the pitch-rate
             # ignore bits clear; with the attitude ignored too, nothing is a setpoint
             return "SET_ATTITUDE_TARGET ignores the attitude and a roll or pitch rate: no setpoint (PX4's rule)"
         if type_mask & 0b100:
-            rates[2] = 0.0  # the yaw rate ignored: none asked
-        return RateSetpoint(frd_to_flu(rates), float(thrust))
+            yaw = 0.0  # the yaw rate ignored: none asked
+        return RateSetpoint(np.array((roll, -pitch, -yaw)), thrust)  # FRD -> FLU
+    rates = np.array((roll, pitch, yaw))
     q = np.array(q_ned_frd, dtype=float)
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > 1e-3:

@@ -147,7 +147,10 @@ def test_in_process_the_daemons_shell_answers_a_repeated_imu_sample_with_the_sam
 
 def test_in_process_start_up_asks_the_streams_then_offboard_and_arming_confirmed_by_heartbeats(case1):
     run = InProcessRun(case1)
-    _released(run)
-    assert run.shell.step.state is State.ACTIVE and run.plant.fc.armed
+    _released(run)  # armed in OFFBOARD: the plant lets go; the companion waits for a heartbeat to say so
+    assert run.shell.step.state is State.ARM_PENDING and run.plant.fc.armed
+    for _ in range(20):
+        run.advance()
+    assert run.shell.step.state is State.ACTIVE
     assert run.shell.flight_stack == "px4"
     assert run.link.streams.every["HIGHRES_IMU"] == 4  # the streams request asked for the 250 Hz control rate
