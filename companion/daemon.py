@@ -78,6 +78,7 @@ class Companion:
             self.extractor = self._make_extractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, cam.distortion))
         self.frames_received = 0
         self.features_pub = None
+        self.tlog: Tlog | None = None
         self.camera = config.zenoh.camera_stream
 
     def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor:
@@ -138,7 +139,8 @@ class Companion:
                 return 3
             stack.callback(self._close_zenoh, session)
             try:
-                link = MavlinkFcuLink(c.mavlink, Tlog(tlog_path) if tlog_path else None, c.clock.control_rate_hz, signing)
+                self.tlog = Tlog(tlog_path) if tlog_path else None
+                link = MavlinkFcuLink(c.mavlink, self.tlog, c.clock.control_rate_hz, signing)
             except Exception as exc:
                 log_event(log, "endpoint_error", logging.ERROR, what="mavlink", reason=str(exc))
                 return 3
@@ -167,7 +169,8 @@ class Companion:
         self.zenoh_closed = close_within(session.close, _ZENOH_CLOSE_S)
 
     def report(self) -> None:
-        log_event(log, "status", frames_received=self.frames_received, **self.fcu.report_fields())
+        extra = {} if self.tlog is None else {"tlog_records_lost": self.tlog.file.dropped}
+        log_event(log, "status", frames_received=self.frames_received, **self.fcu.report_fields(), **extra)
 
 
 # ---- command line ------------------------------------------------------------------------------

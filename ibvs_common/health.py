@@ -27,6 +27,7 @@ class StatusFile:
         self.path = Path(path) if path else None
         self.process, self.period_s = process, period_s
         self._next = 0.0
+        self.failures = 0
 
     def due(self) -> bool:
         """Whether :meth:`update` would write now (a loop checks this before gathering its state)."""
@@ -38,8 +39,18 @@ class StatusFile:
             return
         self._next = now + self.period_s
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps({"wall_time": time.time(), "process": self.process, **state}))
-        os.replace(tmp, self.path)
+        try:
+            tmp.write_text(json.dumps({"wall_time": time.time(), "process": self.process, **state}))
+            os.replace(tmp, self.path)
+        except OSError as exc:  # a full disk: the status goes stale (unhealthy), the process flies on
+            self.failures += 1
+            if self.failures == 1:
+                print(f"{self.path}: status not written ({exc.strerror or exc}); retried every {self.period_s:g} s",
+                      file=sys.stderr, flush=True)
+            return
+        if self.failures:
+            print(f"{self.path}: status written again after {self.failures} failures", file=sys.stderr, flush=True)
+            self.failures = 0
 
 
 def main(argv: list[str] | None = None) -> int:

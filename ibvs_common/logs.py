@@ -18,6 +18,8 @@ import os
 import sys
 from collections import Counter
 
+from ibvs_common.log_file import LogFileHandler
+
 __all__ = ["logfmt_value", "log_event", "reason_key", "OnceLog", "LogfmtFormatter", "configure_logging", "LOG_LEVELS",
            "add_verbosity_flags", "level_of"]
 
@@ -92,7 +94,7 @@ def configure_logging(level_name: str, log_file: str | None = None) -> None:
     stderr.setFormatter(LogfmtFormatter(journald=bool(os.environ.get("JOURNAL_STREAM"))))
     handlers: list[logging.Handler] = [stderr]
     if log_file:
-        handlers.append(logging.FileHandler(log_file))
+        handlers.append(LogFileHandler(log_file))
         handlers[-1].setFormatter(LogfmtFormatter())
     logging.basicConfig(level=level, handlers=handlers, force=True)
 

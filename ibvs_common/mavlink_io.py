@@ -21,6 +21,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+from ibvs_common.log_file import LogFile
+
 os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
@@ -184,7 +186,7 @@ class Tlog:
     ``mavlogdump.py``, MAVExplorer and UAV Log Viewer read it. Appends, so a reopened link keeps one file."""
 
     def __init__(self, path: str | Path):
-        self.file = open(path, "ab")
+        self.file = LogFile(path)  # a full disk pauses the log, never a send (ibvs_common.log_file)
 
     def attach(self, link) -> None:
         """Log every message ``link`` sends; :meth:`write` logs a received one (pymavlink's own
@@ -193,7 +195,7 @@ class Tlog:
 
     def write(self, msg) -> None:
         """Log ``msg`` now (BAD_DATA is not a packet and is not logged)."""
-        if not self.file.closed and msg.get_type() != "BAD_DATA":
+        if msg.get_type() != "BAD_DATA":
             self.file.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + msg.get_msgbuf())
 
     def close(self) -> None:

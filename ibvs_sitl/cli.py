@@ -21,7 +21,9 @@ edit.
 
 Exit codes: 0 the run finished (converged or not: see the summary), 1 a child
 process failed (its exit code and last log lines are printed), 2 bad
-arguments or case file, 130 interrupted by Ctrl-C or SIGTERM (every child is ended).
+arguments or case file, 3 the run finished but its folder could not be written whole (a full or
+read-only disk: the summary is printed, the missing files named), 130 interrupted by Ctrl-C or
+SIGTERM (every child is ended).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from ibvs_common.tomlconfig import ConfigError
 from ibvs_sitl.case import load_case, with_control_rate, with_output
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import summarize
-from ibvs_sitl.orchestrator import ChildFailed, SitlOptions, run_sitl, write_run_folder
+from ibvs_sitl.orchestrator import ChildFailed, RunFolderIncomplete, SitlOptions, run_sitl, write_run_folder
 from ibvs_sitl.progress import Progress
 from ibvs_sitl.shipped import case_names, configs_dir, copy_configs, resolve_case
 
@@ -302,6 +304,10 @@ def main(argv: list[str] | None = None) -> int:
     except ChildFailed as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)
         return 1
+    except RunFolderIncomplete as exc:  # the flight is done; its summary is not lost with the files
+        print(json.dumps({**exc.summary, "run_folder": str(exc.folder)}) if args.json else format_table(exc.summary))
+        print(f"ibvs-sitl: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("ibvs-sitl: interrupted; every child process was ended", file=sys.stderr)
         return 130

@@ -61,7 +61,7 @@ from ibvs_sitl.trajectory import Trajectory
 from sitl_plant.config import FrameOutput
 from sitl_plant.step_record import columns, decode_rows
 
-__all__ = ["SitlOptions", "ChildFailed", "Observer", "run_sitl", "write_run_folder"]
+__all__ = ["SitlOptions", "ChildFailed", "Observer", "RunFolderIncomplete", "run_sitl", "write_run_folder"]
 
 _START_TIMEOUT_S = 90.0
 
@@ -189,14 +189,39 @@ _STEP_EXTRAS = ("velocity_enu_m_s", "omega_flu_rad_s", "commanded_thrust_n", "co
 """Step columns that telemetry.npz carries beside the :class:`Trajectory` fields (sitl_plant.step_record)."""
 
 
+class RunFolderIncomplete(OSError):
+    """The run ended but some of its files could not be written (a full or read-only disk): the
+    summary is kept here, and every file that is missing is named."""
+
+    def __init__(self, summary: dict, folder: Path, missing: list[str]):
+        super().__init__(f"run folder {folder} incomplete: " + "; ".join(missing))
+        self.summary, self.folder, self.missing = summary, folder, missing
+
+
 def write_run_folder(case: Case, run: Trajectory, summary: dict, folder: Path, extra: dict | None = None) -> Path:
-    """telemetry.npz (the run's fields and the ``extra`` arrays), summary.json and figure.png into ``folder``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(folder / "telemetry.npz", **{f.name: getattr(run, f.name) for f in fields(run)}, **(extra or {}))
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    """telemetry.npz (the run's fields and the ``extra`` arrays), summary.json and figure.png into
+    ``folder``; each that cannot be written is left out (a partial file removed) and named in the
+    :class:`RunFolderIncomplete` raised at the end."""
     desired = case.camera.normalized(case.landmarks.array, np.array(case.goal.position_m), case.goal.quat)
-    write_figure(run, case.camera, desired, f"{case.info.name} ({summary['output_mode']}): {case.info.description}",
-                 folder / "figure.png")
+    title = f"{case.info.name} ({summary['output_mode']}): {case.info.description}"
+    writers = {
+        "telemetry.npz": lambda path: np.savez_compressed(path, **{f.name: getattr(run, f.name) for f in fields(run)}, **(extra or {})),
+        "summary.json": lambda path: path.write_text(json.dumps(summary, indent=2) + "\n"),
+        "figure.png": lambda path: write_figure(run, case.camera, desired, title, path),
+    }
+    missing = []
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunFolderIncomplete(summary, folder, [f"{folder}: {exc.strerror or exc}"]) from exc
+    for name, write in writers.items():
+        try:
+            write(folder / name)
+        except OSError as exc:
+            missing.append(f"{name}: {exc.strerror or exc}")
+            (folder / name).unlink(missing_ok=True)
+    if missing:
+        raise RunFolderIncomplete(summary, folder, missing)
     return folder
 
 
@@ -280,7 +305,12 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     duration = options.duration_s if options.duration_s is not None else case.info.duration_s
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
     folder = Path(out_root) / f"{case.info.name}-{case.timing.output_mode}-{stamp}"
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / ".writable").write_bytes(b"")
+        (folder / ".writable").unlink()
+    except OSError as exc:
+        raise ConfigError(f"--out {out_root}: cannot write the run folder there: {exc.strerror or exc}") from exc
     namespace = f"sitl-{uuid.uuid4().hex[:10]}"
     mav_port, zenoh_port, observer_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"

@@ -114,3 +114,32 @@ def test_progress_off_a_terminal_is_one_whole_line_every_few_seconds(monkeypatch
     lines = stream.getvalue().split("\n")
     assert "\r" not in stream.getvalue()
     assert lines[:3] == [f"progress: case1 {s:.1f}/30 sim s ({s / 30 * 100:.0f}%), 1.25x real time" for s in (1.0, 2.0, 3.0)]
+
+
+def test_a_run_on_a_full_disk_prints_its_summary_names_what_is_missing_and_exits_3(tmp_path):
+    from tests.ibvs_common.tmpfs import fill, small_tmpfs
+
+    with small_tmpfs(tmp_path / "disk", "256k") as disk:
+        fill(disk)
+        done = subprocess.run([*SITL, "run", "case1", "--in-process", "--duration", "2", "--no-progress", "--out", str(disk)],
+                              capture_output=True, text=True, timeout=300)
+    assert done.returncode == 3, done.stderr
+    assert "converged" in done.stdout and "incomplete" in done.stderr and "No space left" in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_a_read_only_out_folder_is_refused_before_the_run_with_exit_2(tmp_path):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o500)
+    if os.geteuid() == 0:  # root writes anywhere: a read-only mount stands in
+        done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(out)], capture_output=True)
+        if done.returncode:
+            pytest.skip("cannot mount a read-only tmpfs here")
+    try:
+        done = subprocess.run([*SITL, "run", "case1", "--duration", "1", "--no-progress", "--out", str(out)],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        if os.geteuid() == 0:
+            subprocess.run(["umount", "-l", str(out)], capture_output=True)
+    assert done.returncode == 2 and "cannot write the run folder" in done.stderr and "Traceback" not in done.stderr

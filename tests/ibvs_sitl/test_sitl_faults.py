@@ -127,3 +127,25 @@ def test_lockstep_over_a_link_losing_one_packet_in_a_hundred_flies_case1_to_conv
     assert "sent again" in plant_log and "real-time pacing" not in plant_log, plant_log[-2000:]
     assert err[t >= 16.0].max() <= 0.05 and np.abs(yaw_err[t >= 16.0]).max() <= 0.05
     print(f"1 % loss: {dropped} datagrams dropped, 19 sim s in {wall:.1f} s wall")
+
+
+def test_a_full_disk_under_the_companions_tlog_pauses_the_log_and_the_flight_converges(tmp_path):
+    from tests.ibvs_common.tmpfs import fill, small_tmpfs
+
+    with small_tmpfs(tmp_path / "disk", "1m") as disk:
+        tlog = disk / "companion.tlog"
+        with sitl(companion_extra=("--tlog", str(tlog))) as run:
+            run.wait_sim_time(1.5)
+            t0 = run.release_time()
+            run.wait_sim_time(t0 + 2.0)
+            fill(disk)  # the disk is full from here on, mid-flight
+            run.wait_sim_time(t0 + 20.0)
+            t, err, _, _ = errors_after_release(run)
+            run.companion.popen.send_signal(signal.SIGTERM)
+            code = run.companion.popen.wait(10.0)
+            log = run.companion.output()
+        size = tlog.stat().st_size
+    assert code == 0 and "Traceback" not in log, log[-3000:]
+    assert log.count("logging paused") == 1 and "writing again" not in log and "unhandled" not in log
+    assert err[t >= 18.0].max() <= 0.05  # the setpoints never stopped: Case 1 converged as without a disk
+    assert _status_count(log, "tlog_records_lost") > 1000 and size > 0
