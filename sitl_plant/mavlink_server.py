@@ -185,20 +185,22 @@ class MavlinkServer:
             self._reject(bad_data_reason(str(getattr(msg, "reason", ""))))
             return
         handler = getattr(self, f"_on_{kind.lower()}", None)
-        if handler is not None:
+        if handler is not None and self._for_us(msg):
             try:
                 handler(link, msg)
             except Exception as exc:  # a message we cannot use must not stop the plant
                 self._reject(f"{kind} not handled: {type(exc).__name__}: {exc}")
 
-    def _for_us(self, msg) -> bool:
-        return getattr(msg, "target_system", 1) in (0, 1)
+    @staticmethod
+    def _for_us(msg) -> bool:
+        """A targeted message counts only for our system (or 0, broadcast) and, where it names one,
+        our component (or 0), as PX4's receiver checks them; the rest is only routed."""
+        return getattr(msg, "target_system", 0) in (0, _SELF[0]) and getattr(msg, "target_component", 0) in (0, _SELF[1])
 
     def _on_set_attitude_target(self, link, msg) -> None:
-        if self._for_us(msg):
-            sp = commands.attitude_target(self.personality, msg.type_mask, msg.q,
-                                          (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
-            self._accept_setpoint(sp, stamp_step=msg.time_boot_ms / (self.plant.step_s * 1e3))
+        sp = commands.attitude_target(self.personality, msg.type_mask, msg.q,
+                                      (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
+        self._accept_setpoint(sp, stamp_step=msg.time_boot_ms / (self.plant.step_s * 1e3))
 
     def _on_set_actuator_control_target(self, link, msg) -> None:
         self._accept_setpoint(commands.actuator_controls(msg.group_mlx, msg.controls),
@@ -218,8 +220,6 @@ class MavlinkServer:
             self.answered_step = step
 
     def _on_command_long(self, link, msg) -> None:
-        if not self._for_us(msg):
-            return
         cmd, params = msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         if cmd in commands.VEHICLE_COMMANDS:
             result = commands.vehicle_command(self.plant, self.personality, cmd, params)
@@ -257,12 +257,10 @@ class MavlinkServer:
         return CommandResult(mav.MAV_RESULT_ACCEPTED)
 
     def _on_set_mode(self, link, msg) -> None:
-        if msg.target_system in (0, 1):
-            commands.set_mode(self.plant, self.personality, msg.base_mode, *self.personality.set_mode_params(msg.custom_mode))
+        commands.set_mode(self.plant, self.personality, msg.base_mode, *self.personality.set_mode_params(msg.custom_mode))
 
     def _on_request_data_stream(self, link, msg) -> None:
-        if self._for_us(msg):
-            link.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
+        link.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
 
     def _on_timesync(self, link, msg) -> None:
         if msg.tc1 == 0:
@@ -284,8 +282,6 @@ class MavlinkServer:
             self._send_param(link, i)
 
     def _on_param_set(self, link, msg) -> None:
-        if not self._for_us(msg):
-            return
         i = find_param(msg.param_id, -1)
         if i is None:
             self._reject("PARAM_SET of an unknown parameter")

@@ -451,3 +451,26 @@ def test_a_thousand_one_byte_datagrams_from_as_many_ports_neither_slow_the_plant
         for s in junk:
             s.close()
     assert proc.popen.poll() is None
+
+
+@pytest.mark.parametrize("target", [(2, 1), (1, 99)])
+def test_setpoints_and_commands_for_another_system_or_component_move_nothing(plant, target):
+    # PX4's receiver takes a targeted message only for its system (or 0) and component (or 0); the
+    # plant once flew SET_ACTUATOR_CONTROL_TARGET for system 2 and landed on a DO_SET_MODE for 1/99
+    link, proc = plant
+    system, component = target
+    end = time.monotonic() + 1.3
+    while time.monotonic() < end:  # a stream that would satisfy the offboard rule, were it ours
+        link.mav.set_attitude_target_send(0, system, component, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, HOVER_THRUST)
+        link.mav.set_actuator_control_target_send(0, 0, system, component, [0.0, 0.0, 0.0, HOVER_THRUST, 0, 0, 0, 0])
+        link.recv_match(blocking=True, timeout=0.02)
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    assert _mode_after(link, 0.0) == STABILIZED  # none of those setpoints counted
+    link.mav.command_long_send(system, component, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, 0, 0, 0, 0)  # AUTO_LAND, not ours
+    link.mav.command_long_send(system, component, mav.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+    with pytest.raises(AssertionError):
+        wait_for(link, "COMMAND_ACK", 1.0, lambda m: m.get_srcSystem() == 1 and m.command == mav.MAV_CMD_DO_SET_MODE)
+    assert _mode_after(link, 0.0) == STABILIZED
+    _stream_rates(link, 1.2)  # addressed to 1/1 the same stream counts
+    assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
+    wait_for(link, "HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
