@@ -13,13 +13,16 @@ sim second), and its link by ``wall_s`` (monotonic): no message at all for
       -(features older than stale_land_s, or the loop latency too high for as long)-> LANDING
     any -(no FCU heartbeat for fcu_timeout_s)-> WAIT_FCU;  stop() -> STOPPED
     ACTIVE -(a heartbeat out of the offboard mode, or disarmed)-> DONE
-    WAIT_FCU -(the FCU back after a flight, its clock not reset)-> DONE
+    WAIT_FCU -(the FCU back after a flight, its clock not reset; or first heard armed, unless takeover)-> DONE
     DONE, LANDING -(the FCU restarted: its clock went back)-> WAIT_FEATURES
 
 The companion never takes a vehicle back: once the flight controller has left the offboard mode
 (a pilot, or its own failsafe landing), disarmed, or come back from a silence after a flight, the
 companion sends nothing more (DONE) until the flight controller restarts (its clock starts again)
-or the daemon does. LANDING and DONE survive a heartbeat loss.
+or the daemon does. Nor does a restarted daemon: a vehicle already armed when the daemon first
+hears its FCU is someone else's flight (a pilot's, a failsafe's, or the one a crashed daemon left),
+and the daemon stays in DONE unless ``[startup] takeover`` is set, so a crash loop under systemd or
+Docker never retakes it. LANDING and DONE survive a heartbeat loss.
 
 The offboard mode and the armed state count as granted only when a heartbeat shows
 them: an accepted ACK alone is not enough (PX4 acknowledges OFFBOARD it then does
@@ -45,11 +48,14 @@ __all__ = ["StartupConfig", "FailsafeConfig", "State", "Output", "Request", "Dec
 
 @dataclass(frozen=True)
 class StartupConfig:
-    """Stream this long (s) before asking for OFFBOARD; arm after it is granted if ``arm``."""
+    """Stream this long (s) before asking for OFFBOARD; arm after it is granted if ``arm``.
+    ``takeover``: a vehicle already armed when the daemon first hears its FCU (a pilot's, a
+    failsafe's, or a crashed companion's flight) is left alone unless this is set."""
 
     stream_before_offboard_s: float = 1.2
     arm: bool = True
     retry_s: float = 0.5
+    takeover: bool = False
 
 
 @dataclass(frozen=True)
@@ -133,6 +139,7 @@ class Supervisor:
     _last_request: float = -1e9
     _pending: tuple[Request, ...] = ()
     _flew: bool = False
+    _heard: bool = False
     _disagreeing: int = 0
     _slow_since: float | None = None
 
@@ -158,9 +165,15 @@ class Supervisor:
         self._last_heartbeat_fc = fc_time_s
         self.on_fcu_input(wall_s)
         if self.state == State.WAIT_FCU:
+            first = not self._heard
+            self._heard = True
             if self._flew:
                 self._go(State.DONE, "FCU back after a flight it may have ended without us: not taking it back "
                                      "(restart the FCU or the daemon to fly again)")
+            elif first and armed and not self.startup.takeover:
+                mode = "in the offboard mode" if offboard else "in a pilot's or a failsafe's mode"
+                self._go(State.DONE, f"the vehicle was already armed {mode} when we started: not taking it "
+                                     "([startup] takeover = false); disarm it or restart the FCU to fly")
             else:
                 self._go(State.WAIT_FEATURES, "FCU heartbeat")
         if self.state == State.ACTIVE:

@@ -191,3 +191,16 @@ def test_complementary_filter_skips_non_finite_samples():
     y0 = filt.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), 1e-3)
     np.testing.assert_allclose(filt.update(np.array([math.nan, 0, 0]), np.array([0.0, 0.0, 9.81]), 1e-3), y0)
     assert np.all(np.isfinite(filt.update(np.zeros(3), np.array([0.0, 0.0, 9.81]), 1e-3)))
+
+
+def test_a_vehicle_already_armed_when_the_daemon_starts_is_left_alone_unless_takeover_is_set():
+    sup = Supervisor(StartupConfig(), FailsafeConfig())
+    sup.on_fcu_heartbeat(0.0, offboard=False, armed=True)  # AUTO_RTL after a crashed daemon's flight
+    assert sup.state == State.DONE
+    assert sup.tick(5.0, 0.0, False) == sup.tick(5.1, 0.0, False) and sup.tick(5.2, 0.0, False).output is Output.NONE
+    bold = Supervisor(StartupConfig(takeover=True), FailsafeConfig())
+    bold.on_fcu_heartbeat(0.0, offboard=False, armed=True)
+    assert bold.state == State.WAIT_FEATURES
+    fresh = Supervisor(StartupConfig(), FailsafeConfig())
+    fresh.on_fcu_heartbeat(0.0, offboard=False, armed=False)  # on the ground: ours to fly
+    assert fresh.state == State.WAIT_FEATURES

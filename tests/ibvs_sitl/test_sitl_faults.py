@@ -149,3 +149,27 @@ def test_a_full_disk_under_the_companions_tlog_pauses_the_log_and_the_flight_con
     assert log.count("logging paused") == 1 and "writing again" not in log and "unhandled" not in log
     assert err[t >= 18.0].max() <= 0.05  # the setpoints never stopped: Case 1 converged as without a disk
     assert _status_count(log, "tlog_records_lost") > 1000 and size > 0
+
+
+def test_a_companion_killed_in_flight_and_restarted_does_not_take_the_vehicle_back_from_its_failsafe():
+    from tests.sitl_run import companion_command
+
+    with sitl() as run:
+        run.wait_sim_time(1.5)
+        run.wait_sim_time(run.release_time() + 3.0)
+        gcs = run.observer()
+        hello(gcs)
+        run.companion.popen.kill()  # SIGKILL: no LAND asked, the FC's offboard-loss failsafe takes over
+        run.companion.popen.wait(5.0)
+        failsafe = wait_for(gcs, "HEARTBEAT", 10.0, lambda m: m.custom_mode != OFFBOARD).custom_mode
+        again = Process(companion_command(run.mavlink_port, run.zenoh_port))  # as systemd restarts it after 2 s
+        try:
+            deadline = time.monotonic() + 8.0
+            while time.monotonic() < deadline:
+                hb = wait_for(gcs, "HEARTBEAT", 3.0)
+                assert hb.custom_mode != OFFBOARD, "the restarted companion took the vehicle back"
+            log = again.output()
+        finally:
+            again.stop()
+    assert failsafe != OFFBOARD
+    assert "already armed" in log and "what=offboard" not in log and "what=arm" not in log
