@@ -31,6 +31,8 @@ Deviations from the printed paper, all checked in closed loop:
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +43,10 @@ from companion.moments import wrap_alpha
 __all__ = ["VirtualSpringGains", "ControlOutput", "virtual_spring_control", "feature_error"]
 
 _MIN_COS_TILT = 0.1
+
+
+MAX_GAIN = 1e6
+"""Gains (and the mass) above this are refused: eq. 56's torque would overflow the float path."""
 
 
 @dataclass(frozen=True)
@@ -67,8 +73,10 @@ class VirtualSpringGains:
             raise ValueError(f"mass_kg must be > 0, got {self.mass_kg}")
         if len(self.k_v) != 2 or len(self.k_spring) != 3:
             raise ValueError("k_v needs 2 values and k_spring 3 values")
-        if min(self.k_v) < 0 or min(self.k_spring) < 0 or self.gamma < 0:
-            raise ValueError("gains must be non-negative")
+        if not all(math.isfinite(v) and 0 <= v <= MAX_GAIN for v in (*self.k_v, *self.k_spring, self.gamma, self.mass_kg)):
+            raise ValueError(f"gains and mass must be finite and in 0-{MAX_GAIN:g}")
+        if not (math.isfinite(self.gravity_m_s2) and 0.1 <= self.gravity_m_s2 <= 100.0):
+            raise ValueError("gravity_m_s2 must be in 0.1-100 m/s^2")
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,8 @@ relative to the file) loads that case first and overrides it key by key.
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 from typing import Literal
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +22,7 @@ import numpy as np
 
 from companion.controller import VirtualSpringGains
 from companion.level import LevelSettings
-from companion.moments import Moments, features_from_moments
+from companion.moments import DegeneratePointSet, Moments, features_from_moments
 from ibvs_common.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
@@ -33,18 +35,30 @@ __all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "Desired
 RATES_CONTROL_RATE_HZ = 250.0
 """Body-rate setpoints' default rate (Hz): see :class:`Timing`."""
 
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+MAX_DURATION_S = 3600.0
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "controller", "level", "timing")
 
 
 @dataclass(frozen=True)
 class CaseInfo:
-    """Name, description, simulated duration (s), noise seed, optional base case file."""
+    """Name (a plain file name: it names the run's folder), description, simulated duration (s,
+    at most an hour), noise seed (>= 0), optional base case file."""
 
     name: str = "unnamed"
     description: str = ""
     duration_s: float = 30.0
     seed: int = 0
     base: str = ""
+
+    def __post_init__(self) -> None:
+        if not _PLAIN_NAME.fullmatch(self.name):
+            raise ValueError(f"name {self.name!r} must be 1-64 letters, digits, '.', '_' or '-', starting with a letter "
+                             "or digit (it names the run folder: no path)")
+        if not (math.isfinite(self.duration_s) and 0 < self.duration_s <= MAX_DURATION_S):
+            raise ValueError(f"duration_s must be in (0, {MAX_DURATION_S:g}] s")
+        if not 0 <= self.seed < 2**63:
+            raise ValueError("seed must be a whole number >= 0")
 
 
 
@@ -149,7 +163,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
     if "controller" not in data or "mass_kg" not in data["controller"]:
         raise ConfigError(f"{source}: [controller] mass_kg is required")
     world = World.from_case(data)
-    return Case(
+    case = Case(
         info=build(CaseInfo, data.get("case"), "case"),
         start=world.start,
         goal=build(Pose, data.get("goal"), "goal"),
@@ -164,6 +178,22 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         wind=world.wind,
         source=source,
     )
+    _check_view(case, source)
+    return case
+
+
+def _check_view(case: Case, source: str) -> None:
+    """The goal must look down on the landmarks and see a usable point set (``s*`` defined)."""
+    height = case.goal.position_m[2] + case.camera.offset_flu_m[2] - float(case.landmarks.array[:, 2].mean())
+    if height < 0.05:
+        raise ConfigError(f"{source}: [goal] position_m must be at least 0.05 m above the landmarks' plane "
+                          f"(the camera is {height:.3g} m above it)")
+    try:
+        desired = case.desired_features()
+    except DegeneratePointSet as exc:
+        raise ConfigError(f"{source}: [landmarks] seen from [goal] give no features: {exc}") from exc
+    if not np.all(np.isfinite(desired.s_star)):
+        raise ConfigError(f"{source}: [landmarks] seen from [goal] give non-finite features")
 
 
 

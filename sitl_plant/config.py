@@ -99,6 +99,8 @@ class FrameOutput:
 
     def __post_init__(self) -> None:
         check_stream_settings(self.encoding, self.ros2_domain_id, self.ros2_format)
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ValueError("jpeg_quality must be in 1-100")
         self.stream("ibvs")  # a bad topic name is a config error
 
     def stream(self, namespace: str) -> CameraStream:

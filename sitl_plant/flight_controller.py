@@ -60,6 +60,7 @@ __all__ = [
     "CommandResult",
     "FlightController",
     "PX4_MAIN_MODE",
+    "FC_BOUNDS",
     "DESCENDING_MODES",
 ]
 
@@ -80,7 +81,8 @@ PX4_MAIN_MODE = {Mode.STABILIZED: (7, 0), Mode.OFFBOARD: (6, 0), Mode.AUTO_LAND:
 
 @dataclass
 class FcParams:
-    """Flight-controller parameters (mutable: the MAVLink parameter protocol sets them)."""
+    """Flight-controller parameters (mutable: the MAVLink parameter protocol sets them), each
+    within :data:`FC_BOUNDS` (checked on construction, and by the parameter protocol on a set)."""
 
     thrust_max_n: float = 24.0
     torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
@@ -96,6 +98,32 @@ class FcParams:
     offboard_loss_action: str = "rtl"
     mass_kg: float = 0.9
     gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        for name, (low, high) in FC_BOUNDS.items():
+            value = getattr(self, name)
+            for v in value if isinstance(value, tuple) else (value,):
+                if not (math.isfinite(v) and low <= v <= high):
+                    raise ValueError(f"{name} must be finite and in [{low:g}, {high:g}], got {v!r}")
+        if self.offboard_loss_action not in ("rtl", "land", "level"):
+            raise ValueError("offboard_loss_action must be rtl, land or level")
+
+
+FC_BOUNDS = {
+    "thrust_max_n": (1.0, 500.0),
+    "torque_max_nm": (0.001, 100.0),
+    "rate_gain_nm_s": (0.001, 100.0),
+    "attitude_gain_1_s": (0.0, 100.0),
+    "vz_gain_1_s": (0.0, 100.0),
+    "vz_integral_1_s2": (0.0, 100.0),
+    "land_speed_m_s": (0.1, 5.0),
+    "offboard_loss_timeout_s": (0.1, 60.0),  # PX4's COM_OF_LOSS_T: 0-60 s
+    "offboard_min_rate_hz": (0.5, 1000.0),
+    "offboard_min_stream_s": (0.0, 10.0),
+    "mass_kg": (0.01, 1000.0),
+    "gravity_m_s2": (0.1, 100.0),
+}
+"""The range (low, high) of every numeric :class:`FcParams` field (per element for a tuple)."""
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from sitl_plant.flight_controller import FC_BOUNDS
 from sitl_plant.plant import Plant
 
 __all__ = ["Section", "Param", "PARAMS", "param_value", "find_param", "set_param"]
@@ -36,15 +37,21 @@ class Param:
     high: float = math.inf
 
 
+def _fc(name: str, field: str, index: int | None = None) -> Param:
+    """A flight-controller parameter, with the bounds its config field has (FC_BOUNDS)."""
+    low, high = FC_BOUNDS[field]
+    return Param(name, Section.FC, field, index, low=low, high=high)
+
+
 PARAMS = (
-    Param("FC_THR_MAX_N", Section.FC, "thrust_max_n", low=1.0, high=500.0),
-    *[Param(f"FC_TRQ_MAX_{a}", Section.FC, "torque_max_nm", i, low=0.001, high=100.0) for i, a in enumerate("RPY")],
-    *[Param(f"FC_RATE_K_{a}", Section.FC, "rate_gain_nm_s", i, low=0.001, high=100.0) for i, a in enumerate("XYZ")],
-    *[Param(f"FC_ATT_K_{a}", Section.FC, "attitude_gain_1_s", i, low=0.0, high=100.0) for i, a in enumerate("XYZ")],
-    Param("COM_OF_LOSS_T", Section.FC, "offboard_loss_timeout_s", low=0.1, high=60.0),  # PX4: 0-60 s
-    Param("FC_OFB_MIN_HZ", Section.FC, "offboard_min_rate_hz", low=0.5, high=1000.0),
-    Param("FC_OFB_MIN_S", Section.FC, "offboard_min_stream_s", low=0.0, high=10.0),
-    Param("MPC_LAND_SPEED", Section.FC, "land_speed_m_s", low=0.1, high=5.0),
+    _fc("FC_THR_MAX_N", "thrust_max_n"),
+    *[_fc(f"FC_TRQ_MAX_{a}", "torque_max_nm", i) for i, a in enumerate("RPY")],
+    *[_fc(f"FC_RATE_K_{a}", "rate_gain_nm_s", i) for i, a in enumerate("XYZ")],
+    *[_fc(f"FC_ATT_K_{a}", "attitude_gain_1_s", i) for i, a in enumerate("XYZ")],
+    _fc("COM_OF_LOSS_T", "offboard_loss_timeout_s"),
+    _fc("FC_OFB_MIN_HZ", "offboard_min_rate_hz"),
+    _fc("FC_OFB_MIN_S", "offboard_min_stream_s"),
+    _fc("MPC_LAND_SPEED", "land_speed_m_s"),
     Param("SIM_MASS_KG", Section.SIM, "mass_kg", writable=False),
     Param("SIM_STEP_S", Section.SIM, "step_s", writable=False),
     Param("SIM_IMU_RATE_HZ", Section.SIM, "imu_rate_hz", writable=False),

@@ -22,12 +22,26 @@ from sitl_plant.wind import WindSettings
 __all__ = ["Pose", "Rotors", "Sensing", "Landmarks", "Scenario", "World", "WORLD_TABLES"]
 
 
+MAX_RANGE_M = 10_000.0
+"""A start, goal or landmark farther than this (m) from the origin is no case of this project."""
+MAX_HEIGHT_M = 1_000.0
+MAX_LANDMARKS = 64
+"""More landmarks than this are refused: the renderer and the detector scale with them."""
+
+
 @dataclass(frozen=True)
 class Pose:
     """Position (m, world z-up) and yaw (rad, about world z) of a level vehicle."""
 
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.5)
     yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        x, y, z = self.position_m
+        if not all(map(math.isfinite, (x, y, z, self.yaw_rad))):
+            raise ValueError("position_m and yaw_rad must be finite")
+        if not (abs(x) <= MAX_RANGE_M and abs(y) <= MAX_RANGE_M and 0.0 <= z <= MAX_HEIGHT_M):
+            raise ValueError(f"position_m must be within +-{MAX_RANGE_M:g} m and 0-{MAX_HEIGHT_M:g} m up (not below the ground)")
 
     @property
     def quat(self) -> np.ndarray:
@@ -43,6 +57,14 @@ class Rotors:
     torque_ratio_m: float = 0.0158
     min_thrust_n: float = -math.inf
     max_thrust_n: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.arm_m) and 0.01 <= self.arm_m <= 5.0):
+            raise ValueError("arm_m must be in 0.01-5 m")
+        if not (math.isfinite(self.torque_ratio_m) and 0.0 <= self.torque_ratio_m <= 1.0):
+            raise ValueError("torque_ratio_m must be in 0-1 m")
+        if not (self.max_thrust_n > 0 and self.min_thrust_n < self.max_thrust_n) or self.min_thrust_n == math.inf:
+            raise ValueError("need max_thrust_n > 0 (inf: no saturation) and min_thrust_n < max_thrust_n (-inf: none)")
 
 
 @dataclass(frozen=True)
@@ -60,8 +82,8 @@ class Sensing:
     attitude_noise_time_s: float = 2.0
 
     def __post_init__(self) -> None:
-        if not self.image_period_s > 0 or self.noise_px < 0:
-            raise ValueError("image_period_s must be > 0 and noise_px >= 0")
+        if not (0 < self.image_period_s <= 10.0 and 0 <= self.noise_px <= 100.0):
+            raise ValueError("image_period_s must be in (0, 10] s and noise_px in 0-100 px (finite)")
         if len(self.attitude_bias_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.attitude_bias_deg):
             raise ValueError("attitude_bias_deg must be 3 finite angles within +-10 deg")
         if not (0 <= self.attitude_noise_deg <= 5 and self.attitude_noise_time_s > 0):
@@ -75,8 +97,10 @@ class Landmarks:
     points_m: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
-        if len(self.points_m) < 3:
-            raise ValueError("need at least 3 landmarks")
+        if not 3 <= len(self.points_m) <= MAX_LANDMARKS:
+            raise ValueError(f"need at least 3 landmarks and at most {MAX_LANDMARKS}")
+        if not all(math.isfinite(v) and abs(v) <= MAX_RANGE_M for p in self.points_m for v in p):
+            raise ValueError(f"landmark coordinates must be finite, within +-{MAX_RANGE_M:g} m")
 
     @property
     def array(self) -> np.ndarray:

@@ -143,3 +143,15 @@ def test_a_read_only_out_folder_is_refused_before_the_run_with_exit_2(tmp_path):
         if os.geteuid() == 0:
             subprocess.run(["umount", "-l", str(out)], capture_output=True)
     assert done.returncode == 2 and "cannot write the run folder" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("text", ['name = "../../../x"\n', "[start]\nposition_m = [0.0, 0.0, -1.0]\n", "[controller]\nk_spring = [1e308, 1e308, 1e308]\n"])
+def test_a_bad_case_value_is_exit_2_naming_its_table_not_a_traceback_or_a_folder_outside_out(tmp_path, text):
+    from tests.conftest import CASES
+
+    case = tmp_path / "bad.toml"
+    case.write_text(f'[case]\nbase = "{CASES / "case1.toml"}"\n' + text)
+    done = subprocess.run([*SITL, "run", str(case), "--in-process", "--no-progress", "--out", str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "Traceback" not in done.stderr and "[" in done.stderr, done.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -34,6 +34,7 @@ def test_base_case_is_overridden_key_by_key():
 
 
 def _write(tmp_path, text):
+    """A case on case1 with ``text`` added (a bare key belongs to ``[case]``)."""
     path = tmp_path / "bad.toml"
     path.write_text(f'[case]\nbase = "{CASES / "case1.toml"}"\n' + text)
     return path
@@ -51,6 +52,24 @@ def _write(tmp_path, text):
         ("[landmarks]\npoints_m = [[0.0, 0.0, 0.0]]\n", "at least 3 landmarks"),
         ("[timing = 3\n", "invalid TOML"),
         ("[timing]\ncontrol_rate_hz = 300.0\n", r"\[timing\].*control_rate_hz must be the physics rate"),
+        # the second review's bad values: each once a traceback, a hang or a folder outside --out
+        ('name = "../../../x"\n', r"\[case\] name .* no path"),
+        ("seed = -1\n", r"\[case\] seed"),
+        ("[camera]\nwidth_px = 0\n", r"\[camera\] width_px"),
+        ("[camera]\nwidth_px = 100000\n", r"\[camera\] width_px"),
+        ("[camera]\nfx_px = -133.0\n", r"\[camera\] fx_px"),
+        ("[landmarks]\npoints_m = [[0.1, 0.1, 0.0], [0.1, 0.1, 0.0], [0.1, 0.1, 0.0], [0.1, 0.1, 0.0]]\n", r"\[landmarks\].*no features"),
+        ("[goal]\nposition_m = [0.0, 0.0, 0.0]\n", r"\[goal\].*above the landmarks"),
+        ("[controller]\nk_spring = [1e308, 1e308, 1e308]\n", r"\[controller\] gains"),
+        ("[start]\nyaw_rad = inf\n", r"\[start\].*finite"),
+        ("[start]\nposition_m = [0.0, 0.0, 1e9]\n", r"\[start\] position_m"),
+        ("[start]\nposition_m = [0.0, 0.0, -1.0]\n", r"\[start\].*below the ground"),
+        ("[sensing]\nnoise_px = inf\n", r"\[sensing\].*noise_px"),
+        ("[rotors]\narm_m = 0.0\n", r"\[rotors\] arm_m"),
+        ("[rotors]\nmax_thrust_n = -1.0\n", r"\[rotors\].*max_thrust_n > 0"),
+        ("[rotors]\nmin_thrust_n = 5.0\nmax_thrust_n = 1.0\n", r"\[rotors\].*min_thrust_n < max_thrust_n"),
+        ("[landmarks]\npoints_m = [" + ", ".join(f"[{i * 1e-4:.4f}, {(i % 7) * 1e-3:.4f}, 0.0]" for i in range(5000)) + "]\n",
+         r"\[landmarks\].*at most 64"),
     ],
 )
 def test_bad_case_files_raise_config_error_naming_the_key(tmp_path, text, message):
@@ -80,3 +99,19 @@ def test_plant_config_file_loads_and_rejects_unknown_keys(tmp_path):
     bad.write_text("[weather]\nspeed = 3\n")
     with pytest.raises(ConfigError, match="unknown table"):
         load_plant_config(bad)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[flight_controller]\nthrust_max_n = inf\n", r"\[flight_controller\] thrust_max_n"),
+    ("[flight_controller]\noffboard_min_rate_hz = 0.0\n", r"\[flight_controller\] offboard_min_rate_hz"),
+    ("[frames]\njpeg_quality = 500\n", r"\[frames\] jpeg_quality"),
+    ("[camera]\nwidth_px = 8000\nheight_px = 8000\n", r"\[camera\] width_px"),
+    ("[rotors]\nmax_thrust_n = -1.0\n", r"\[rotors\]"),
+])
+def test_bad_plant_configs_raise_config_error_naming_the_key(tmp_path, text, message):
+    from sitl_plant.config import load_plant_config
+
+    path = tmp_path / "plant.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_plant_config(path)
