@@ -43,7 +43,7 @@ def load_calibration(path: str | Path) -> CameraInfo:
         raise CalibrationError(f"calibration file {path} does not exist")
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as exc:
+    except (cv2.error, SystemError) as exc:  # OpenCV's parser raises either for bytes it cannot read
         raise CalibrationError(f"{path}: not an OpenCV or ROS calibration file: {str(exc).strip()[:200]}") from None
     try:
         if not fs.isOpened():

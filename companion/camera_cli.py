@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
 
@@ -48,20 +49,40 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("source", help="V4L2 device (0, /dev/video0), GStreamer pipeline (with '!'), video file or image folder")
     p.add_argument("--calibration", help="OpenCV or ROS calibration YAML: intrinsics and distortion to publish")
     p.add_argument("--encoding", choices=ENCODINGS, default="raw", help="raw | jpeg on <ns>/camera/image, or ros2 (rmw_zenoh)")
-    p.add_argument("--jpeg-quality", type=int, default=95)
+    p.add_argument("--jpeg-quality", type=_bounded(int, 1, 100), default=95, help="1-100 (default 95)")
     p.add_argument("--namespace", default="ibvs", help="key prefix of raw / jpeg frames (default ibvs)")
     p.add_argument("--ros2-topic", default="/camera/image_raw", help="ros2: the image topic (default /camera/image_raw)")
     p.add_argument("--ros2-format", choices=ROS_PIXEL_FORMATS + ROS_COMPRESSED_FORMATS, default="mono8",
                    help="ros2: the Image encoding, or jpeg / png for a CompressedImage on <topic>/compressed")
     p.add_argument("--ros2-domain-id", type=int, default=0)
-    p.add_argument("--fps", type=float, help="pace of files and folders (default: the file's, 30 for a folder; 0: unpaced)")
+    p.add_argument("--fps", type=_bounded(float, 0, 1000), help="pace of files and folders (default: the file's, 30 for a folder; 0: unpaced)")
     p.add_argument("--loop", action="store_true", help="start a file or folder over at its end")
-    p.add_argument("--count", type=int, default=0, help="stop after this many frames (0: never)")
+    p.add_argument("--count", type=_bounded(int, 0, 2**63), default=0, help="stop after this many frames (0: never)")
     p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", default=[])
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", default=[])
     p.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default="peer")
     add_verbosity_flags(p)
     return p
+
+
+def _bounded(kind, low, high):
+    """An argparse type: a ``kind`` number in [low, high] (NaN and inf refused)."""
+    def parse(text: str):
+        value = kind(text)
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"must be in {low:g}-{high:g}, got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _sleep_until(deadline_s: float, stop: StopFlag) -> None:
+    """Sleep until ``deadline_s`` (monotonic) in short naps, so SIGTERM is honoured within 0.1 s."""
+    while not stop.requested:
+        left = deadline_s - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(left, 0.1))
 
 
 def _stream(args) -> CameraStream:
@@ -132,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             sent += 1
             if period_s:
                 next_s += period_s
-                time.sleep(max(0.0, next_s - time.monotonic()))
+                _sleep_until(next_s, stop)
     except SourceError as exc:
         log_event(log, "source_error", logging.ERROR, reason=str(exc))
         return 3

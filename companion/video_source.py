@@ -14,6 +14,7 @@ folder starts over at its end (a device never ends).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Iterator
 
@@ -85,9 +86,13 @@ class VideoSource:
             count = 0
             if self.kind == "folder":
                 for path in self._folder_images():
-                    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+                    try:
+                        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+                    except cv2.error:  # its header declares more than the pixel budget: refused undecoded
+                        image = None
                     if image is None:
-                        raise SourceError(f"{path} is not an image OpenCV reads")
+                        raise SourceError(f"{path} is not an image OpenCV reads, or is larger than the pixel budget "
+                                          f"({os.environ.get('OPENCV_IO_MAX_IMAGE_PIXELS')} px)")
                     count += 1
                     yield image
             else:

@@ -191,3 +191,58 @@ def test_calibration_files_missing_their_matrix_are_refused_with_the_reason(tmp_
         load_calibration(bad)
     with pytest.raises(CalibrationError, match="does not exist"):
         load_calibration(tmp_path / "none.yaml")
+
+
+CAMERA = [sys.executable, "-m", "companion.camera_cli"]
+
+
+def test_an_image_file_over_the_pixel_budget_is_refused_without_decoding_it(tmp_path):
+    import subprocess
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "huge.png"), np.zeros((8192, 8192), np.uint8))  # 67 Mpx, 4x the budget
+    started = time.monotonic()
+    done = subprocess.run([*CAMERA, str(folder), "--count", "1", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 3 and "pixel budget" in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert time.monotonic() - started < 30
+
+
+def test_sigterm_is_honoured_within_a_second_during_a_slow_frame_pace(views, tmp_path):
+    import signal
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "0000.png"), views[0][0])
+    with running([*CAMERA, str(folder), "--loop", "--fps", "0.05", "--zenoh-listen", f"tcp/127.0.0.1:{free_tcp_port()}"]) as proc:
+        time.sleep(3.0)  # well into the first 20 s sleep
+        proc.popen.send_signal(signal.SIGTERM)
+        started = time.monotonic()
+        code = proc.popen.wait(5.0)
+    assert code == 0 and time.monotonic() - started < 1.0
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--fps", "nan"], "--fps: must be"), (["--fps", "-30"], "--fps: must be"), (["--count", "-5"], "--count: must be"),
+    (["--jpeg-quality", "500"], "--jpeg-quality: must be"),
+])
+def test_bad_arguments_are_exit_2_with_the_reason(tmp_path, args, says):
+    import subprocess
+
+    done = subprocess.run([*CAMERA, str(tmp_path), *args], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 2 and says in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("content", [
+    b"%YAML:1.0\ncamera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+    b"   data: [ .nan, 0., 160., 0., 133., 120., 0., 0., 1. ]\nimage_width: 320\nimage_height: 240\n",
+    bytes(range(256)) * 2,
+])
+def test_a_calibration_with_nan_or_random_bytes_is_exit_2_not_a_traceback(tmp_path, content):
+    import subprocess
+
+    calibration = tmp_path / "calibration.yaml"
+    calibration.write_bytes(content)
+    done = subprocess.run([*CAMERA, str(tmp_path), "--calibration", str(calibration)], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 2 and "Traceback" not in done.stderr and "calibration" in done.stderr, done.stderr
