@@ -12,9 +12,10 @@ frame's features as JSON on ``<ns>/companion/features`` (``stamp_ns``, ``s``,
 normalized ``points``, or ``rejected`` with the reason). Logs go to stderr as
 logfmt lines (:mod:`ibvs_common.logs`).
 
-Frames are decoded and their landmarks found in Zenoh's callback thread; the
-control step (:class:`~companion.control_step.ControlStep`, pure) runs in the
-main thread on each IMU sample with the newest points held.
+Zenoh's callback only puts each frame's payload in a bounded inbox (two frames, the newest kept:
+:mod:`companion.frame_inbox`); a camera thread decodes them and finds their landmarks; the control
+step (:class:`~companion.control_step.ControlStep`, pure) runs in the main thread on each IMU
+sample with the newest points held.
 
 SIGINT and SIGTERM set a stop flag (:mod:`ibvs_common.process`); SIGHUP is logged and ignored
 (reloading a config in flight is not safe).
@@ -41,6 +42,7 @@ from companion.config import CompanionConfig, load_companion_config
 from companion.fcu_link import MavlinkFcuLink
 from companion.fcu_shell import FcuShell
 from companion.feature_store import FeatureStore
+from companion.frame_inbox import FrameInbox
 from companion.teach import teach
 from companion.vision import FeatureExtractor, Intrinsics, Rejected
 from ibvs_common import __version__, ros2_wire, topics
@@ -77,6 +79,7 @@ class Companion:
             cam = config.camera
             self.extractor = self._make_extractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, cam.distortion))
         self.frames_received = 0
+        self.inbox = FrameInbox()
         self.features_pub = None
         self.tlog: Tlog | None = None
         self.camera = config.zenoh.camera_stream
@@ -87,8 +90,22 @@ class Companion:
 
     # ---- camera thread ------------------------------------------------------------------
     def on_frame(self, sample) -> None:
+        """Decode and measure one Zenoh sample now (the camera worker does this for each payload)."""
+        self.process_frame(sample.payload.to_bytes())
+
+    def _receive_frame(self, sample) -> None:
+        """Zenoh's callback: the payload into the bounded inbox, at once (no decoding in Zenoh's thread)."""
+        self.inbox.put(sample.payload.to_bytes())
+
+    def _camera_worker(self) -> None:
+        while not self.inbox.closed:
+            payload = self.inbox.get(0.1)
+            if payload is not None:
+                self.process_frame(payload)
+
+    def process_frame(self, payload: bytes) -> None:
         try:
-            frame = self.camera.decode(sample.payload.to_bytes())
+            frame = self.camera.decode(payload)
         except FrameError as exc:
             self.store.bad_payload(str(exc))
             return
@@ -148,12 +165,16 @@ class Companion:
             if self.camera.encoding == "ros2":  # a ROS 2 node in the graph, as rmw_zenoh shows one
                 ros2_node = Ros2Node(session, "ibvs_companion", domain_id=self.camera.domain_id)
                 stack.callback(ros2_node.close)
-                ros2_node.subscribe(self.camera.image, self.camera.image_type, self.on_frame)
+                ros2_node.subscribe(self.camera.image, self.camera.image_type, self._receive_frame)
                 ros2_node.subscribe(self.camera.info, ros2_wire.CAMERA_INFO, self.on_info, ros2_wire.DEFAULT_QOS)
             else:
-                session.declare_subscriber(self.camera.image, self.on_frame)
+                session.declare_subscriber(self.camera.image, self._receive_frame)
                 session.declare_subscriber(self.camera.info, self.on_info)
             stack.callback(link.close)
+            worker = threading.Thread(target=self._camera_worker, name="camera", daemon=True)
+            worker.start()
+            stack.callback(worker.join, 2.0)
+            stack.callback(self.inbox.close)
             log_event(log, "start", version=__version__, mavlink=c.mavlink.url, zenoh=",".join(c.zenoh.connect + c.zenoh.listen),
                       image=self.camera.image, encoding=c.zenoh.encoding, output=c.output.mode, gravity=c.gravity.source,
                       controller="level" if c.level.enabled else "paper", lockstep=c.clock.lockstep)
@@ -169,7 +190,9 @@ class Companion:
         self.zenoh_closed = close_within(session.close, _ZENOH_CLOSE_S)
 
     def report(self) -> None:
-        extra = {} if self.tlog is None else {"tlog_records_lost": self.tlog.file.dropped}
+        extra = {"frames_dropped_busy": self.inbox.dropped}
+        if self.tlog is not None:
+            extra["tlog_records_lost"] = self.tlog.file.dropped
         log_event(log, "status", frames_received=self.frames_received, **self.fcu.report_fields(), **extra)
 
 

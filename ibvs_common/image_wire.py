@@ -214,10 +214,38 @@ def _stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
+MAX_ROS_PAYLOAD_BYTES = 4 * MAX_FRAME_PIXELS + 65536
+"""The largest CDR image payload deserialized: the pixel budget at 4 bytes a pixel, plus headers."""
+
+
+def _ros_image_size(payload: bytes) -> tuple[int, int] | None:
+    """(width, height) read from a CDR ``sensor_msgs/msg/Image`` without deserializing it (the
+    encapsulation header, the stamp, the frame id string, then height and width), or None if the
+    payload is too short to hold them."""
+    if len(payload) < 16:
+        return None
+    little = payload[1] == 1  # CDR_LE
+    u32 = struct.Struct("<I" if little else ">I")
+    (id_len,) = u32.unpack_from(payload, 12)  # after the 4-byte encapsulation and the 8-byte stamp
+    offset = 16 + id_len
+    offset += -(offset - 4) % 4  # CDR aligns from the end of the encapsulation header
+    if offset + 8 > len(payload):
+        return None
+    (height,) = u32.unpack_from(payload, offset)
+    (width,) = u32.unpack_from(payload, offset + 4)
+    return width, height
+
+
 def decode_ros_image(payload: bytes, msgtype: str) -> Frame:
     """A mono8 :class:`Frame` of a CDR ``sensor_msgs/msg/Image`` or ``CompressedImage``; raises
     :class:`FrameError` with the reason (malformed CDR, unknown encoding, size or stride wrong,
     beyond the pixel budget, undecodable compressed data)."""
+    if len(payload) > MAX_ROS_PAYLOAD_BYTES:
+        raise FrameError(f"ROS {msgtype.rsplit('/', 1)[-1]} of {len(payload)} bytes is over the budget "
+                         f"({MAX_ROS_PAYLOAD_BYTES} bytes): not deserialized")
+    size = _ros_image_size(payload) if msgtype == ros2_wire.IMAGE else None
+    if size is not None and not 0 < size[0] * size[1] <= MAX_FRAME_PIXELS:
+        raise FrameError(f"ROS image of {size[0]}x{size[1]} px is outside the pixel budget: not deserialized")
     try:
         msg = ros2_wire.deserialize(bytes(payload), msgtype)
     except Exception as exc:  # rosbags raises several types for malformed CDR

@@ -253,3 +253,44 @@ def test_features_put_on_a_session_closed_under_the_camera_thread_is_counted_not
     companion._publish_features({"stamp_ns": 1, "rejected": "missing landmark"})
     companion._publish_features({"stamp_ns": 2, "rejected": "missing landmark"})
     assert companion.once.counts["features_not_published"] == 2
+
+
+def _rss_mb(pid: int) -> float:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
+
+
+@pytest.mark.process
+def test_a_flood_of_valid_4096_px_frames_keeps_the_companions_memory_bounded():
+    # the frames piled up in Zenoh's callback queue while each one was measured: 1.06 GB, then LAND
+    import sys
+
+    import numpy as np
+
+    from ibvs_common.camera_stream import CameraStream
+    from ibvs_common.zenoh_session import open_session
+    from tests.processes import Process, free_port, free_tcp_port
+
+    zenoh_port = free_tcp_port()
+    stream = CameraStream.of_namespace("ibvs", "raw")
+    frame = np.full((4096, 4096), 60, np.uint8)
+    frame[1000:1100, 1000:1100] = 255
+    with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
+        pub = session.declare_publisher(stream.image)
+        companion = Process([sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{free_port()}",
+                             "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"])
+        try:
+            time.sleep(3.0)
+            peak, end = 0.0, time.monotonic() + 10.0
+            k = 0
+            while time.monotonic() < end:
+                pub.put(stream.encode(frame, k * 33_000_000, k))
+                k += 1
+                peak = max(peak, _rss_mb(companion.popen.pid))
+            assert companion.popen.poll() is None, companion.output()
+        finally:
+            companion.stop()
+    print(f"{k} frames of 16 MB in 10 s; companion peak RSS {peak:.0f} MB")
+    assert peak < 600, peak  # 438 MB here (an idle companion ~150 MB, two frames waiting, the detector's images); 1003 MB before

@@ -94,3 +94,23 @@ def test_an_empty_or_garbage_jpeg_body_is_a_frame_error_not_an_opencv_exception(
         decode_frame(header, "jpeg")
     with pytest.raises(FrameError):
         decode_frame(header + b"\xff\xd8garbage", "jpeg")
+
+
+def test_a_cdr_image_declaring_a_huge_size_is_refused_before_it_is_deserialized():
+    import struct
+    import time
+
+    from ibvs_common.image_wire import MAX_ROS_PAYLOAD_BYTES, _ros_image_size, decode_ros_image, encode_ros_image
+
+    msgtype, payload = encode_ros_image(np.zeros((7, 13), np.uint8), 5, "mono8", frame_id="camera")
+    assert _ros_image_size(payload) == (13, 7)
+    forged = bytearray(payload)
+    at = 16 + len("camera") + 1
+    at += -(at - 4) % 4
+    struct.pack_into("<II", forged, at, 30000, 30000)  # height, width
+    started = time.monotonic()
+    with pytest.raises(FrameError, match="pixel budget: not deserialized"):
+        decode_ros_image(bytes(forged), msgtype)
+    with pytest.raises(FrameError, match="over the budget"):
+        decode_ros_image(bytes(MAX_ROS_PAYLOAD_BYTES + 1), msgtype)  # 200 MB CDR once took +570 MB
+    assert time.monotonic() - started < 1.0
