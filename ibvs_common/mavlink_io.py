@@ -14,7 +14,9 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import logging
 import socket
+import stat
 import string
 import struct
 import time
@@ -32,6 +34,10 @@ __all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_c
 MAVLINK_DIALECT = "common"
 
 
+log = logging.getLogger("ibvs_common.mavlink_io")
+_MAX_KEY_FILE_BYTES = 4096
+
+
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     """HEARTBEAT.custom_mode of a PX4 (main, sub) mode: ``main << 16 | sub << 24``."""
     return (main << 16) | (sub << 24)
@@ -43,11 +49,32 @@ UDP_PEER_EXPIRY_S = 10.0
 
 
 def load_signing_key(path: str | Path) -> bytes:
-    """The 32-byte signing key of a key file (hex or passphrase); ValueError if empty or unreadable."""
+    """The 32-byte signing key of a key file: 32 raw bytes (not all printable), 64 hex digits, or a
+    passphrase (its SHA-256, as MAVProxy's ``signing setup`` makes one). ValueError naming the file
+    if it is missing, empty, not a regular file (a FIFO is refused without being opened: reading
+    one would wait for a writer), larger than 4 KiB, or not text; a key file others may read is
+    warned about."""
+    path = Path(path)
     try:
-        text = Path(path).read_text().strip()
+        st = os.stat(path)
     except OSError as exc:
-        raise ValueError(f"cannot read signing key file {path}: {exc}") from exc
+        raise ValueError(f"cannot read signing key file {path}: {exc.strerror or exc}") from exc
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"signing key file {path} is not a regular file (a FIFO, a device or a folder): not read")
+    if st.st_size > _MAX_KEY_FILE_BYTES:
+        raise ValueError(f"signing key file {path} is {st.st_size} bytes: a key file holds at most {_MAX_KEY_FILE_BYTES}")
+    if st.st_mode & 0o044:
+        log.warning("event=signing_key_readable path=%s reason=\"others can read the signing key file: chmod 600 it\"", path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read signing key file {path}: {exc.strerror or exc}") from exc
+    if len(data) == 32 and not all(32 <= b < 127 for b in data):
+        return data  # a raw key
+    try:
+        text = data.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        raise ValueError(f"signing key file {path} is neither 32 raw bytes, 64 hex digits nor a text passphrase") from None
     if not text:
         raise ValueError(f"signing key file {path} is empty")
     if len(text) == 64 and all(c in string.hexdigits for c in text):

@@ -18,8 +18,9 @@ a valid CRC, a garbage signature and timestamp 2^48-1 makes every genuine packet
 one link and replayed on another is refused like a replay on the same link. With a state file the
 stream timestamps and our own send timestamp survive a restart: commands (COMMAND_LONG/INT,
 SET_MODE, PARAM_SET) are written at once, everything else at most once a second and at close,
-and our send timestamp is leased ahead (persisted 100 s in front), so after a restart it never goes
-back. So a replayed ARM is refused by a restarted process; a setpoint accepted in the last second
+and our send timestamp is leased ahead (persisted 2 s in front, :data:`LEASE_TICKS`), so after a
+restart it never goes back, and never runs far ahead of the wall clock either: peers adopt it, and a
+ground station restarting from the wall clock with the same ids must not look like a replay. So a replayed ARM is refused by a restarted process; a setpoint accepted in the last second
 before a hard kill (SIGKILL, power loss) could be replayed once after it.
 
 Unsigned packets on a signed link are refused unless their message is listed in ``unsigned``
@@ -49,11 +50,15 @@ TICKS_PER_S = 100_000
 EPOCH_2015_S = 1_420_070_400
 """2015-01-01T00:00:00Z, the signing timestamps' epoch, in Unix seconds."""
 NEW_STREAM_WINDOW_TICKS = 60 * TICKS_PER_S
-LEASE_TICKS = 100 * TICKS_PER_S
+LEASE_TICKS = 2 * TICKS_PER_S
+"""Our send timestamp is persisted this far ahead of the last one used (then rewritten), so after a
+hard kill it never goes back. It is kept short: peers adopt our timestamp, and a peer that restarts
+from the wall clock with the same ids is a replay until the wall clock passes what it adopted."""
 _SAVE_EVERY_S = 1.0
 _COMMANDS = frozenset({mav.MAVLINK_MSG_ID_COMMAND_LONG, mav.MAVLINK_MSG_ID_COMMAND_INT, mav.MAVLINK_MSG_ID_SET_MODE,
                        mav.MAVLINK_MSG_ID_PARAM_SET})
 _MAX_TIMESTAMP = (1 << 48) - 1
+_WRAP_MARGIN_TICKS = 365 * 86400 * TICKS_PER_S
 
 
 def default_state_file(key: bytes, role: str) -> Path:
@@ -146,8 +151,13 @@ class Signing:
             return
         try:
             state = json.loads(self.state_file.read_text())
-            self.timestamp = max(self.timestamp, int(state["timestamp"]))
-            self.streams = {(int(l), int(s), int(c)): int(t) for l, s, c, t in state["streams"]}
+            saved = int(state["timestamp"])
+            streams = {(int(l), int(s), int(c)): int(t) for l, s, c, t in state["streams"]}
+            if not all(0 <= t < _MAX_TIMESTAMP - _WRAP_MARGIN_TICKS for t in (saved, *streams.values())):
+                raise ValueError(f"a timestamp beyond 2^48 - {_WRAP_MARGIN_TICKS // TICKS_PER_S // 86400} days "
+                                 "(a forged or corrupt state: it would wrap)")
+            self.timestamp = max(self.timestamp, saved)
+            self.streams = streams
             self.newest = max(self.streams.values(), default=0)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ValueError(f"signing state file {self.state_file} is unreadable ({exc}); delete it only if "

@@ -158,3 +158,59 @@ def test_after_a_restart_a_new_peer_is_accepted_though_our_own_timestamp_was_lea
     again = Signing(KEY, state, clock=lambda: 1.9e9 + 1)  # its send timestamp now ~100 s ahead
     newcomer = signer(system=21, timestamp=int((1.9e9 + 1 - EPOCH_2015_S) * TICKS_PER_S))
     assert _ok(parse(receiver(again), packet(newcomer)))
+
+
+def _wall(t):
+    return int((t - EPOCH_2015_S) * TICKS_PER_S)
+
+
+def test_a_ground_station_restarted_from_the_wall_clock_is_not_locked_out_by_a_plant_restarted_three_times(tmp_path):
+    # peers adopt our send timestamp (pymavlink does); with it leased 100 s ahead per restart, a
+    # QGroundControl or MAVProxy restarted with the same ids was a "replay" for minutes
+    state, t = tmp_path / "signing.json", 1.9e9
+    gcs = signer(system=255, timestamp=_wall(t))
+    for restart in range(4):
+        plant = Signing(KEY, state, clock=lambda now=t + restart: now)
+        ours = receiver(plant)
+        ours.file.buf = b""
+        ours.heartbeat_send(2, 12, 0, 0, 4)
+        gcs.parse_buffer(ours.file.buf)  # the ground station hears the plant: adopts its timestamp if newer
+        gcs.signing.timestamp = max(gcs.signing.timestamp, int.from_bytes(ours.file.buf[-12:-6], "little"))
+        arm = packet(gcs, lambda m: m.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        assert _ok(parse(ours, arm)), restart
+        plant.save()
+    fresh = signer(system=255, timestamp=_wall(t + 10))  # the ground station restarted, 10 s on, from the wall clock
+    plant = Signing(KEY, state, clock=lambda: t + 10)
+    assert _ok(parse(receiver(plant), packet(fresh)))
+    assert plant.timestamp - _wall(t + 10) <= 3 * TICKS_PER_S  # never far ahead of the wall clock
+
+
+def test_a_state_file_whose_timestamp_would_wrap_is_refused_at_load_not_resaved(tmp_path):
+    import json
+
+    state = tmp_path / "signing.json"
+    state.write_text(json.dumps({"timestamp": (1 << 48) - 5, "streams": []}))
+    with pytest.raises(ValueError, match="signing.json.*wrap"):
+        Signing(KEY, state)
+    assert json.loads(state.read_text())["timestamp"] == (1 << 48) - 5
+
+
+def test_key_files_a_fifo_is_refused_unopened_a_raw_key_works_a_readable_one_is_warned_about(tmp_path, caplog):
+    from ibvs_common.mavlink_io import load_signing_key
+
+    fifo = tmp_path / "key.fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="key.fifo is not a regular file"):
+        load_signing_key(fifo)  # opening it would wait for a writer for ever
+    with pytest.raises(ValueError, match="not a regular file"):
+        load_signing_key(tmp_path)
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    raw.chmod(0o600)
+    assert load_signing_key(raw) == KEY and "signing_key_readable" not in caplog.text
+    raw.chmod(0o644)
+    assert load_signing_key(raw) == KEY and "signing_key_readable" in caplog.text
+    garbage = tmp_path / "garbage.key"
+    garbage.write_bytes(bytes(range(200, 256)) * 3)
+    with pytest.raises(ValueError, match="garbage.key is neither"):
+        load_signing_key(garbage)
