@@ -91,7 +91,7 @@ def soak(case_path: str | Path, minutes: float, out_root: Path, junk_hz: float =
     mav_port, zenoh_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     plant = plant_config_for(case, SITL_PLANT, True)
-    companion = companion_config_for(case, SITL_COMPANION, "rates", True)
+    companion = companion_config_for(case, SITL_COMPANION, realtime=True)
     plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=()),
                        zenoh=dc.replace(plant.zenoh, mode="peer", listen=(endpoint,), connect=(), namespace=namespace))
     companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"),
