@@ -122,5 +122,7 @@ def test_damping_opposes_rate():
 def test_gains_are_validated():
     with pytest.raises(ValueError, match="mass_kg"):
         VirtualSpringGains(mass_kg=0.0)
-    with pytest.raises(ValueError, match="non-negative"):
+    with pytest.raises(ValueError, match="finite and in 0-"):
         VirtualSpringGains(mass_kg=1.0, gamma=-1.0)
+    with pytest.raises(ValueError, match="finite and in 0-"):
+        VirtualSpringGains(mass_kg=1.0, k_spring=(1e308, 1e308, 1e308))
