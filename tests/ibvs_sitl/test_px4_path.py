@@ -2,6 +2,7 @@
 one is flown by hand, docs/px4.md): the build folder checked, PX4's ``etc`` copied with the
 airframe and the build left untouched, a free instance's ports, the companion on PX4's link."""
 
+import pytest
 import socket
 import subprocess
 import sys
@@ -87,6 +88,7 @@ def test_the_airframe_gives_px4_the_rate_gains_docs_px4_md_states():
     assert p["MC_ROLLRATE_I"] == p["MC_ROLLRATE_D"] == p["MC_YAWRATE_I"] == 0.0  # P only: a constant gain
 
 
+@pytest.mark.process  # runs ibvs-sitl as a process
 def test_the_cli_refuses_a_folder_that_is_no_px4_build(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--px4-build", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
