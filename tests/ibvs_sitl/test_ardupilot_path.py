@@ -74,13 +74,16 @@ def test_streams_are_asked_again_after_the_flight_controller_restarts(tmp_path):
                  "--zenoh-connect", f"tcp/127.0.0.1:{zenoh}", "--tlog", str(tmp_path / "c.tlog")]
 
     def imu_count() -> int:
-        return len(_mavlogdump(tmp_path / "c.tlog", "HIGHRES_IMU"))
+        tlog = tmp_path / "c.tlog"
+        return len(_mavlogdump(tlog, "HIGHRES_IMU")) if tlog.exists() and tlog.stat().st_size else 0
 
     with running(companion) as proc:
-        with running(plant):
-            time.sleep(4.0)
+        with running(plant):  # streaming after the first request (a busy host takes a while to start)
+            deadline = time.monotonic() + 30
+            while imu_count() <= 500 and time.monotonic() < deadline:
+                time.sleep(0.5)
         first = imu_count()
-        assert first > 500, proc.output()  # streaming after the first request
+        assert first > 500, proc.output()
         time.sleep(1.0)
         with running(plant):  # a fresh ArduCopter: HEARTBEAT only, until asked again
             deadline = time.monotonic() + 20
