@@ -23,6 +23,7 @@ case.
 
 from __future__ import annotations
 
+import logging
 from typing import Callable
 
 import numpy as np
@@ -37,11 +38,12 @@ from ibvs_sitl.plant_link import PlantLink
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.trajectory import Trajectory
 from sitl_plant.plant import Plant
-import logging
 
 __all__ = ["InProcessRun", "simulate"]
 
 log = logging.getLogger("ibvs_sitl.closed_loop")
+log.setLevel(logging.ERROR)  # the simulated camera's counted problems (a landmark out of view) are in the
+#                              trajectory (frames_dropped): a batch or a sweep of hundreds of runs prints none
 _RELEASE_TIMEOUT_S = 10.0
 _TICK_EVERY_S = 0.01
 """The shell's periodic duties run this often (sim time), as the daemon's loop wakes at least every 10 ms."""
