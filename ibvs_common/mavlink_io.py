@@ -210,7 +210,8 @@ class UdpPeers:
 class Tlog:
     """A MAVLink telemetry log (``.tlog``) of links, both directions, as MAVProxy and QGroundControl
     write it: each packet after an 8-byte big-endian timestamp (us since the Unix epoch, wall clock).
-    ``mavlogdump.py``, MAVExplorer and UAV Log Viewer read it. Appends, so a reopened link keeps one file."""
+    ``mavlogdump.py``, MAVExplorer and UAV Log Viewer read it. Appends, so a reopened link keeps one file;
+    a full disk pauses it (:class:`~ibvs_common.log_file.LogFile`), never a send."""
 
     def __init__(self, path: str | Path):
         self.file = LogFile(path)  # a full disk pauses the log, never a send (ibvs_common.log_file)
@@ -221,7 +222,8 @@ class Tlog:
         link.mav.set_send_callback(self.write)
 
     def write(self, msg) -> None:
-        """Log ``msg`` now (BAD_DATA is not a packet and is not logged)."""
+        """Log ``msg`` (written within half a second, whole, or dropped and counted on a failing
+        disk; BAD_DATA is not a packet and is not logged)."""
         if msg.get_type() != "BAD_DATA":
             self.file.write(struct.pack(">Q", int(time.time() * 1e6) & ~3) + msg.get_msgbuf())
 
