@@ -20,8 +20,7 @@ from typing import Literal
 from companion.controller import VirtualSpringGains
 from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
-from ibvs_common.camera_stream import CameraStream
-from ibvs_common.camera_stream import check_stream_settings
+from ibvs_common.camera_stream import CameraStream, check_stream_settings
 from ibvs_common.intrinsics import CameraIntrinsics
 from ibvs_common.process import flag_overrides
 from companion.level import LevelSettings

@@ -27,15 +27,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import struct
 from dataclasses import asdict, dataclass, field
 
 MAX_FRAME_PIXELS = 4096 * 4096
 """The pixel budget of a frame: a larger one (announced or inside a JPEG) is refused before it is
 decoded, so a 367-byte JPEG declaring 30000 x 30000 px cannot take gigabytes."""
-# OpenCV's own guard, read by its decoders before they allocate (default 2^30 px); set before cv2 loads
-os.environ.setdefault("OPENCV_IO_MAX_IMAGE_PIXELS", str(MAX_FRAME_PIXELS))
+# OpenCV's own guard (OPENCV_IO_MAX_IMAGE_PIXELS, read by its decoders before they allocate) is set
+# to this budget in ibvs_common/__init__.py, which runs before any module of the project imports cv2
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402

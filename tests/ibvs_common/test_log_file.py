@@ -2,9 +2,7 @@
 and never raise; on a real tmpfs filled to the last byte, and on /dev/full."""
 
 import logging
-import struct
 
-import pytest
 
 from ibvs_common.health import StatusFile
 from ibvs_common.log_file import LogFile, LogFileHandler
