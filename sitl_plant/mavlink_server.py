@@ -123,7 +123,8 @@ class MavlinkServer:
         self.imu_sent = False
         for name, _ in STREAMS:
             for link in self.links:
-                if link.streams.due(name, k):
+                every = link.streams.every[name]  # inline: 12 messages x links at every 1 kHz step
+                if every and k % every == 0:
                     if name not in built:
                         built[name] = telemetry.message(name)
                     mavlink_fastpath.send_named(link.conn, *built[name])
