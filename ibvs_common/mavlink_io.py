@@ -29,7 +29,7 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason", "one_write_per_link"]
+__all__ = ["mavutil", "open_link", "lean_post_message", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason", "one_write_per_link"]
 
 MAVLINK_DIALECT = "common"
 
@@ -82,7 +82,7 @@ def load_signing_key(path: str | Path) -> bytes:
     return hashlib.sha256(text.encode()).digest()
 
 
-def _lean_post_message(link, msg) -> None:
+def lean_post_message(link, msg) -> None:
     """What a link does with each message it parsed: stamp it and note its system (at most 256,
     which ``recv_match`` needs), nothing more.
 
@@ -97,15 +97,23 @@ def _lean_post_message(link, msg) -> None:
         link.sysid_state[system] = mavutil.mavfile_state()
 
 
-def open_link(url: str, source_system: int, source_component: int, signing=None):
+def open_link(url: str, source_system: int, source_component: int, signing=None, several_clients: bool = True):
     """A pymavlink ``mavfile`` for ``url``; with a :class:`ibvs_common.signing.Signing`, outgoing
     messages are signed and unsigned or wrongly signed incoming ones are refused (they surface as
-    BAD_DATA "REASON: signature refused")."""
-    link = mavutil.mavlink_connection(
-        url, source_system=source_system, source_component=source_component, dialect=MAVLINK_DIALECT, autoreconnect=True
-    )
+    BAD_DATA "REASON: signature refused"). A ``tcpin:`` link serves several clients
+    (:class:`~ibvs_common.tcp_server_link.TcpServerLink`) unless ``several_clients`` is False
+    (pymavlink's one-client server)."""
+    if url.startswith("tcpin:") and several_clients:
+        from ibvs_common.tcp_server_link import TcpServerLink  # it builds on this module's pymavlink
+
+        mavutil.set_dialect(MAVLINK_DIALECT)
+        link = TcpServerLink(url[len("tcpin:"):], source_system, source_component)
+    else:
+        link = mavutil.mavlink_connection(
+            url, source_system=source_system, source_component=source_component, dialect=MAVLINK_DIALECT, autoreconnect=True
+        )
+        link.post_message = lambda msg: lean_post_message(link, msg)
     link.WIRE_PROTOCOL_VERSION = "2.0"
-    link.post_message = lambda msg: _lean_post_message(link, msg)
     if isinstance(getattr(link, "port", None), socket.socket) and link.port.type == socket.SOCK_DGRAM:
         # 1 kHz telemetry arrives in bursts: the default ~200 kB buffer drops datagrams behind a busy reader
         link.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_BUFFER_BYTES)

@@ -60,7 +60,7 @@ class _Px4Link:
     """PX4's simulator link: the TCP server PX4 connects to, and what PX4 asked of it."""
 
     def __init__(self, address: str, port: int, rejected: OnceLog):
-        self.conn = open_link(f"tcpin:{address}:{port}", *_SIMULATOR)
+        self.conn = open_link(f"tcpin:{address}:{port}", *_SIMULATOR, several_clients=False)  # PX4 alone connects to it
         self.rejected = rejected
         self.state_interval_us = 0
         self.connected = False

@@ -42,10 +42,11 @@ def running(args: list[str], **kwargs):
 
 
 def plant_args(mavlink_port: int, zenoh_port: int, *extra: str) -> list[str]:
-    """A plant listening on ``mavlink_port``, no ground-station link unless ``extra`` gives one."""
+    """A plant listening on ``mavlink_port`` (unless ``extra`` gives a ``--mavlink`` of its own), no
+    ground-station link unless ``extra`` gives one."""
     gcs = () if any(a.startswith("--gcs") for a in extra) else ("--no-gcs",)
-    return [sys.executable, "-m", "sitl_plant.server", "--mavlink", f"udpin:127.0.0.1:{mavlink_port}",
-            "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", *gcs, *extra]
+    onboard = () if "--mavlink" in extra else ("--mavlink", f"udpin:127.0.0.1:{mavlink_port}")
+    return [sys.executable, "-m", "sitl_plant.server", *onboard, "--zenoh-listen", f"tcp/127.0.0.1:{zenoh_port}", *gcs, *extra]
 
 
 def wait_for(link, kind: str, timeout_s: float = 10.0, condition=lambda m: True):

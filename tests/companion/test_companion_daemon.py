@@ -18,6 +18,7 @@ from ibvs_common.frames import quat_enu_flu_to_ned_frd
 from ibvs_common.mavlink_io import load_signing_key, mavutil
 from ibvs_common.zenoh_session import open_session
 from sitl_plant.render import Renderer
+from tests.ibvs_common.tcp_squatters import squatters
 from tests.processes import forged_signed_packet, free_port, free_tcp_port, pymavlink_peer, running
 
 pytestmark = pytest.mark.process
@@ -294,3 +295,21 @@ def test_a_flood_of_valid_4096_px_frames_keeps_the_companions_memory_bounded():
             companion.stop()
     print(f"{k} frames of 16 MB in 10 s; companion peak RSS {peak:.0f} MB")
     assert peak < 600, peak  # 438 MB here (an idle companion ~150 MB, two frames waiting, the detector's images); 1003 MB before
+
+
+def test_a_silent_tcp_connection_does_not_keep_the_flight_controller_off_a_tcpin_companion():
+    port, zenoh_port = free_tcp_port(), free_tcp_port()
+    with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]):
+        args = [sys.executable, "-m", "companion.daemon", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}"]
+        with running(args) as proc, squatters(port, 1):
+            fcu = pymavlink_peer(f"tcp:127.0.0.1:{port}", 1, 1)
+            try:
+                deadline, heartbeat = time.monotonic() + 8.0, None
+                while time.monotonic() < deadline and heartbeat is None:
+                    fcu.mav.heartbeat_send(2, 12, 0, 0, 0)
+                    heartbeat = fcu.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3)
+                assert heartbeat is not None, proc.output()
+                assert heartbeat.get_srcComponent() == 191
+            finally:
+                fcu.close()

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from ibvs_common.mavlink_io import mavutil, open_link
-from tests.processes import free_port, free_tcp_port, plant_args, running, wait_for
+from tests.ibvs_common.tcp_squatters import squatters
+from tests.processes import free_port, free_tcp_port, hello, plant_args, running, wait_for
 
 pytestmark = pytest.mark.process
 
@@ -106,3 +107,19 @@ def test_ground_station_link_gets_ground_station_rates_and_sees_the_onboard_clie
     attitude = [m["meta"]["timestamp"] for m in _mavlogdump(tlog, "ATTITUDE")]
     rate_hz = (len(attitude) - 1) / (attitude[-1] - attitude[0])
     assert 15.0 < rate_hz < 25.0, rate_hz  # [gcs_telemetry] imu_rate_hz = 20, not the onboard link's 1 kHz
+
+
+@pytest.mark.parametrize("held", [1, 200])
+def test_silent_tcp_connections_do_not_keep_a_companion_off_a_tcpin_link(held):
+    # pymavlink's own tcpin server accepts one client at a time: one connection that never sends
+    # a byte kept the companion out for good
+    port = free_tcp_port()
+    with running(plant_args(0, free_tcp_port(), "--mavlink", f"tcpin:127.0.0.1:{port}")) as plant:
+        with squatters(port, held):
+            client = open_link(f"tcp:127.0.0.1:{port}", 255, 191)
+            try:
+                start = time.monotonic()
+                hello(client, timeout_s=8.0)
+                assert time.monotonic() - start < 8.0, plant.output()
+            finally:
+                client.close()
