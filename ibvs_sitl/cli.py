@@ -113,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
                           "case's, or 250 for body rates and 1000 for torque; 1000: the paper's 1 kHz)")
     run.add_argument("--cpu", type=int, metavar="N",
                      help="the CPU both lockstep processes run on (default: the last usable one; -1: no placement)")
+    run.add_argument("--lockstep-timeout", type=float, metavar="S",
+                     help="end the run (exit 1, the reason printed) when a lockstep step waits longer than S s (wall) "
+                          "for its setpoint, instead of pacing by the wall clock until answers resume")
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
@@ -296,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                                   ardupilot_bin=Path(args.ardupilot_bin) if args.ardupilot_bin else None,
                                   ardupilot_truth_attitude=args.ardupilot_truth_attitude,
                                   px4_build=Path(args.px4_build) if args.px4_build else None, control_rate_hz=args.control_rate,
-                                  cpu=args.cpu)
+                                  cpu=args.cpu, lockstep_timeout_s=args.lockstep_timeout)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

@@ -74,7 +74,8 @@ class SitlOptions:
     links of the plant (pymavlink URLs), the processes' log level, the flight stack the plant plays
     (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), a real ArduCopter SITL
     binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), or a real
-    PX4 SITL build (:mod:`ibvs_sitl.px4_sitl`), configs."""
+    PX4 SITL build (:mod:`ibvs_sitl.px4_sitl`), a lockstep wait (s, wall) past which the plant ends
+    the run (None: it paces by the wall clock until answers resume), configs."""
 
     output_mode: str | None = None
     duration_s: float | None = None
@@ -88,6 +89,7 @@ class SitlOptions:
     px4_build: Path | None = None
     control_rate_hz: float | None = None
     cpu: int | None = None
+    lockstep_timeout_s: float | None = None
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
@@ -139,6 +141,12 @@ class Observer:
     def latest_time_s(self) -> float:
         with self.lock:
             return self.truth[-1]["time_us"] * 1e-6 if self.truth else -1.0
+
+    def lockstep_note(self) -> str | None:
+        """What the plant last said of a slow lockstep link (its event), or None if it never did."""
+        with self.lock:
+            said = [e["text"] for e in self.events if e["text"].startswith("lockstep")]
+        return said[-1] if said else None
 
     def release_time_s(self) -> float | None:
         """When the plant let go of the vehicle (sim s), as the plant reports it."""
@@ -248,7 +256,7 @@ def observe(session, namespace: str, frames: FrameOutput = FrameOutput()) -> Obs
 
 
 def wait_for_run(obs: Observer, duration_s: float, started: float, check: Callable[[], None] = lambda: None,
-                 progress: Callable[[float, float, float], None] | None = None,
+                 progress: Callable[[float, float, float, str | None], None] | None = None,
                  start_timeout_s: float = _START_TIMEOUT_S) -> tuple[float, float]:
     """Wait for the release, then ``duration_s`` of sim time; returns (release sim time s, wall s since).
     ``check`` raises when a process died; no release within ``start_timeout_s`` raises ChildFailed."""
@@ -264,7 +272,7 @@ def wait_for_run(obs: Observer, duration_s: float, started: float, check: Callab
             return t0, time.perf_counter() - released_at
         elif progress is not None:
             sim = max(obs.latest_time_s() - t0, 0.0)
-            progress(sim, duration_s, sim / max(time.perf_counter() - released_at, 1e-9))
+            progress(sim, duration_s, sim / max(time.perf_counter() - released_at, 1e-9), obs.lockstep_note())
         time.sleep(0.05)
 
 
@@ -273,6 +281,8 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     run, extra = _trajectory(case, obs, t0, t0 + duration_s)
     summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode, case.timing.setpoint_rate_hz)
     summary["failsafe_events"] = extra["failsafe_events"]
+    if obs.lockstep_note() is not None:  # the plant said its lockstep link was slow
+        summary["lockstep_link"] = obs.lockstep_note()
     steps = extra["steps"]
     write_run_folder(case, run, summary, folder, {**{name: steps[name] for name in _STEP_EXTRAS}, "release_time_s": np.array(t0)})
     shutil.rmtree(folder / "bag", ignore_errors=True)
@@ -295,7 +305,7 @@ def _placement(options: SitlOptions) -> set[int] | None:
 
 
 def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
-             progress: Callable[[float, float, float], None] | None = None) -> tuple[dict, Path]:
+             progress: Callable[[float, float, float, str | None], None] | None = None) -> tuple[dict, Path]:
     """Fly ``case_path`` with two processes; returns (summary, run folder). Raises ChildFailed."""
     case = load_case(case_path)
     if options.control_rate_hz is not None:
@@ -319,6 +329,9 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     companion = companion_config_for(case, options.companion_config, options.realtime)
     plant = dc.replace(plant, mavlink=dc.replace(plant.mavlink, urls=(f"udpin:127.0.0.1:{mav_port}",), gcs_urls=options.gcs_urls,
                                                  autopilot=options.flight_stack))
+    if options.lockstep_timeout_s is not None:
+        plant = dc.replace(plant, clock=dc.replace(plant.clock, lockstep_timeout_s=options.lockstep_timeout_s,
+                                                   lockstep_timeout_action="end"))
     companion = dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpout:127.0.0.1:{mav_port}"))
     if options.zenoh_router:
         plant_zenoh = dc.replace(plant.zenoh, mode="client", listen=(), connect=(endpoint,))

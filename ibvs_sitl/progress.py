@@ -31,7 +31,8 @@ class Progress:
         self._next_line = time.monotonic() + LINE_EVERY_S
         self.sim_s = 0.0
 
-    def update(self, sim_s: float, total_s: float | None = None, rtf: float | None = None) -> None:
+    def update(self, sim_s: float, total_s: float | None = None, rtf: float | None = None, note: str | None = None) -> None:
+        """``note``: said after the speed (e.g. why a lockstep run is slow)."""
         self.total_s = total_s or self.total_s
         self.sim_s = min(sim_s, self.total_s)
         if not self.show:
@@ -40,10 +41,10 @@ class Progress:
             self.bar.total = self.total_s
             self.bar.update(self.sim_s - self.bar.n)
             if rtf is not None:
-                self.bar.set_postfix_str(f"{rtf:.2f}x real time", refresh=False)
+                self.bar.set_postfix_str(f"{rtf:.2f}x real time" + (f"; {note}" if note else ""), refresh=False)
         elif time.monotonic() >= self._next_line:
             self._next_line = time.monotonic() + LINE_EVERY_S
-            speed = f", {rtf:.2f}x real time" if rtf is not None else ""
+            speed = (f", {rtf:.2f}x real time" if rtf is not None else "") + (f"; {note}" if note else "")
             share = 100.0 * self.sim_s / self.total_s if self.total_s else 0.0
             print(f"progress: {self.label} {self.sim_s:.1f}/{self.total_s:g} {self.unit} ({share:.0f}%){speed}", file=self.stream, flush=True)
 

@@ -68,11 +68,14 @@ class GcsTelemetry(Telemetry):
 
 @dataclass(frozen=True)
 class Clock:
-    """``lockstep`` or ``realtime``; physics/control step (s, whole ms); lockstep wait (s, wall)."""
+    """``lockstep`` or ``realtime``; physics/control step (s, whole ms); the longest lockstep wait
+    for a setpoint (s, wall) and what follows one longer: ``realtime`` pacing until answers resume,
+    or ``end`` the run (exit code 4, the reason logged and sent as a STATUSTEXT and plant event)."""
 
     mode: Literal["lockstep", "realtime"] = "realtime"
     step_s: float = 0.001
     lockstep_timeout_s: float = 0.1
+    lockstep_timeout_action: Literal["realtime", "end"] = "realtime"
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
@@ -82,6 +85,8 @@ class Clock:
             raise ValueError("step_s must be a whole number of milliseconds in 1-100 (setpoints are stamped in ms)")
         if not 0 < self.lockstep_timeout_s <= 60:
             raise ValueError("lockstep_timeout_s must be in (0, 60] s")
+        if self.lockstep_timeout_action not in ("realtime", "end"):
+            raise ValueError("lockstep_timeout_action must be 'realtime' or 'end'")
 
 
 @dataclass(frozen=True)

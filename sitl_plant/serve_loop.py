@@ -8,7 +8,9 @@ the plant as the flight controller over MAVLink (:class:`sitl_plant.server.Mavli
 ArduPilot's JSON physics interface (:class:`sitl_plant.json_backend.ArduPilotJsonBackend`) and
 PX4's simulator link (:class:`sitl_plant.px4_hil_backend.Px4HilBackend`).
 
-Exit codes: 0 stopped or done, 3 an endpoint could not be opened.
+Exit codes: 0 stopped or done, 3 an endpoint could not be opened, 4 the backend ended the run
+(:class:`RunEnded`: e.g. a lockstep wait past ``lockstep_timeout_s`` with ``lockstep_timeout_action
+= "end"``).
 """
 
 from __future__ import annotations
@@ -23,9 +25,13 @@ from ibvs_common.zenoh_session import open_session
 from sitl_plant.camera_publisher import CameraPublisher
 from sitl_plant.plant import Plant
 
-__all__ = ["Backend", "serve"]
+__all__ = ["Backend", "RunEnded", "serve"]
 
 log = logging.getLogger("sitl_plant")
+
+
+class RunEnded(Exception):
+    """A backend ends the run before its time, for the reason given (exit code 4)."""
 
 
 class Backend(Protocol):
@@ -73,8 +79,13 @@ def serve(plant: Plant, backend: Backend, stop: StopFlag, duration_s: float | No
         what = backend.start(camera, stop, report)
         log.info("sitl-plant up: %s; zenoh=%s listen=%s connect=%s case=%s", what, config.zenoh.namespace,
                  ",".join(config.zenoh.listen), ",".join(config.zenoh.connect), config.scenario.name or "none")
-        while not stop.requested and (duration_s is None or plant.time_s < duration_s):
-            report()
-            backend.run_once()
+        code = 0
+        try:
+            while not stop.requested and (duration_s is None or plant.time_s < duration_s):
+                report()
+                backend.run_once()
+        except RunEnded as exc:
+            log.error("run ended at t=%.3f s: %s", plant.time_s, exc)
+            code = 4
         log.info("sitl-plant stopping at t=%.3f s: %s", plant.time_s, backend.finish())
-    return 0
+    return code

@@ -18,7 +18,12 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      IMU sample (ATTITUDE_QUATERNION, HIGHRES_IMU) sent again, in case it or its
      answer was lost (the companion answers a repeated sample with the setpoint it
      already computed for it), and a wait longer than ``lockstep_timeout_s``
-     (wall) falls back to real-time pacing until answers resume (logged). A companion that answers every step after it has
+     (wall) falls back to real-time pacing until answers resume (logged), or, with
+     ``[clock] lockstep_timeout_action = "end"``, ends the run (exit code 4, the reason as a
+     STATUSTEXT and a plant event). A slow link (each exchange waiting more than 10 ms on average
+     over 2 s of wall time, e.g. 50 ms each way: 0.04x real time) is said once as a
+     STATUSTEXT and a plant event, with the wait, and again when it is fast again; the status file
+     carries ``lockstep_wait_ms``. A companion that answers every step after it has
      the frame of that step's CAMERA_TRIGGER makes the run deterministic.
      While the flight controller flies by itself and no setpoint can move the vehicle (AUTO_LAND or
      AUTO_RTL, or disarmed after a flight: the companion asked for LAND, or offboard was lost), a
@@ -32,7 +37,8 @@ Every physics step's truth, command and setpoint goes out in batches on
 ``<ns>/truth/pose``. SIGHUP is logged and ignored.
 
 Exit codes: 0 on SIGINT/SIGTERM or --duration reached, 2 bad arguments or
-configuration, 3 a port or endpoint could not be opened.
+configuration, 3 a port or endpoint could not be opened, 4 a lockstep wait past
+``lockstep_timeout_s`` with ``lockstep_timeout_action = "end"`` ended the run.
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ from sitl_plant.json_backend import ArduPilotJsonBackend
 from sitl_plant.mavlink_server import MavlinkServer
 from sitl_plant.plant import Plant
 from sitl_plant.px4_hil_backend import Px4HilBackend
-from sitl_plant.serve_loop import serve
+from sitl_plant.serve_loop import RunEnded, serve
 from sitl_plant.step_record import step_row
 
 __all__ = ["main", "MavlinkBackend"]
@@ -68,6 +74,9 @@ _IDLE_POLL_EVERY = 10
 """Lockstep steps that sent no IMU sample (a control rate below the physics rate) read their links
 only every this many steps: the exchanges read them anyway, and an empty read costs as much as a step."""
 _REALTIME_MAX_LAG_S = 0.5
+_SLOW_EXCHANGE_S = 0.01
+"""A lockstep exchange waiting longer than this for its answer on average (wall s) is a slow link."""
+_WAIT_WINDOW_S = 2.0
 
 
 def _wait(server: MavlinkServer, timeout_s: float, idle=lambda: None) -> None:
@@ -106,14 +115,42 @@ class LockstepPacer:
     """Steps when the setpoint stamped for the step has arrived (see the module docstring)."""
 
     def __init__(self, server: MavlinkServer, step_s: float, timeout_s: float, stop: StopFlag, idle=lambda: None,
-                 setpoints_matter=lambda: True):
-        """``setpoints_matter()``: whether a setpoint can move the vehicle now (else no step waits)."""
+                 setpoints_matter=lambda: True, timeout_action: str = "realtime", say=lambda text: None):
+        """``setpoints_matter()``: whether a setpoint can move the vehicle now (else no step waits);
+        ``timeout_action``: ``realtime`` or ``end`` (:class:`~sitl_plant.config.Clock`);
+        ``say(text)``: tell the peers (a STATUSTEXT and a plant event)."""
         self.server, self.step_s, self.timeout_s, self.stop, self.idle = server, step_s, timeout_s, stop, idle
-        self.setpoints_matter = setpoints_matter
+        self.setpoints_matter, self.timeout_action, self.say = setpoints_matter, timeout_action, say
         self.started = False
         self.free_running = False
         self.flying_itself = False
         self.resent = 0
+        self.wait_ms: float | None = None  # mean wall wait of an exchange for its answer, over the last window
+        self.slow = False
+        self._window: tuple[float, int, float, int] | None = None  # start (wall s), its step, seconds waited, exchanges
+
+    def _slow_note(self) -> str:
+        return f"; the link was slow: {self.wait_ms:g} ms per exchange" if self.slow else ""
+
+    def _waited(self, seconds: float, k: int) -> None:
+        """Count one exchange's wait; once per window, the mean, said when a link turns slow or fast."""
+        now = time.perf_counter()
+        if self._window is None:
+            self._window = (now, k, 0.0, 0)
+        start, k0, waited, exchanges = self._window
+        waited, exchanges = waited + seconds, exchanges + 1
+        if now - start < _WAIT_WINDOW_S:
+            self._window = (start, k0, waited, exchanges)
+            return
+        self._window = (now, k, 0.0, 0)
+        mean = waited / exchanges
+        self.wait_ms = round(mean * 1e3, 2)
+        if (mean > _SLOW_EXCHANGE_S) != self.slow:
+            self.slow = not self.slow
+            rtf = (k - k0) * self.step_s / (now - start)
+            # a STATUSTEXT holds 50 characters
+            self.say(f"lockstep slow: {mean * 1e3:.0f} ms/exchange, {rtf:.2g}x real time" if self.slow
+                     else f"lockstep fast again: {mean * 1e3:.1f} ms/exchange, {rtf:.2g}x")
 
     def _answered(self, k: int) -> bool:
         return self.server.answered_step is not None and self.server.answered_step >= k
@@ -144,6 +181,10 @@ class LockstepPacer:
             now = time.perf_counter()
             remaining = deadline - now
             if remaining <= 0:
+                if self.timeout_action == "end":
+                    self.say(f"lockstep: no setpoint in {self.timeout_s:g} s: run ended")
+                    raise RunEnded(f"lockstep: no setpoint for step {k} within {self.timeout_s:g} s (wall; "
+                                   f"lockstep_timeout_action = end){self._slow_note()}")
                 if not self.free_running:
                     log.warning("lockstep: no setpoint for step %d within %.3f s; real-time pacing until answers resume", k, self.timeout_s)
                     self.free_running = True
@@ -156,9 +197,11 @@ class LockstepPacer:
                              k, _LOCKSTEP_RESEND_S * 1e3)
                 resend_at = now + _LOCKSTEP_RESEND_S
             _wait(self.server, min(remaining, max(0.0, resend_at - now)), self.idle)
-        if self.free_running and self._answered(k):
-            log.info("lockstep: answers resumed at step %d", k)
-            self.free_running = False
+        if self._answered(k):
+            self._waited(time.perf_counter() - begin, k)
+            if self.free_running:
+                log.info("lockstep: answers resumed at step %d", k)
+                self.free_running = False
 
 
 class MavlinkBackend:
@@ -180,14 +223,22 @@ class MavlinkBackend:
         self.server.event_listeners.append(camera.publish_event)
         if config.clock.mode == "lockstep":
             self.pacer = LockstepPacer(self.server, plant.step_s, config.clock.lockstep_timeout_s, stop, report,
-                                       setpoints_matter=plant.setpoints_matter)
+                                       setpoints_matter=plant.setpoints_matter,
+                                       timeout_action=config.clock.lockstep_timeout_action, say=self._say)
         else:
             self.pacer = RealtimePacer(self.server, plant.step_s, stop, report)
         m = config.mavlink
         return f"autopilot={m.autopilot} clock={config.clock.mode} mavlink={','.join(m.urls)} gcs={','.join(m.gcs_urls) or 'none'}"
 
+    def _say(self, text: str) -> None:
+        """``text`` to the peers now: a STATUSTEXT on every link and a plant event on Zenoh."""
+        log.warning("%s", text)
+        self.plant.fc.events.append(text)
+        self.server.send_statustexts()
+
     def status(self) -> dict:
-        return {"armed": self.plant.fc.armed, "mode": self.plant.fc.mode.value}
+        wait = {"lockstep_wait_ms": self.pacer.wait_ms} if isinstance(self.pacer, LockstepPacer) else {}
+        return {"armed": self.plant.fc.armed, "mode": self.plant.fc.mode.value, **wait}
 
     def run_once(self) -> None:
         """One physics step: the frame and telemetry due, the pacer's wait (handling input), the step."""
@@ -243,6 +294,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--frame", choices=["+", "x"], default="+",
                         help="ardupilot-json, px4-hil: the quad frame (ArduCopter's and PX4's motor numbering)")
     parser.add_argument("--clock", choices=["lockstep", "realtime"])
+    parser.add_argument("--lockstep-timeout", type=float, metavar="S",
+                        help="the longest lockstep wait for a setpoint (s, wall; default 0.1)")
+    parser.add_argument("--lockstep-timeout-action", choices=["realtime", "end"],
+                        help="after a longer wait: pace by the wall clock until answers resume (default), or end the run (exit 4)")
     parser.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447, repeatable")
     parser.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="repeatable")
     parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"])
@@ -264,7 +319,8 @@ def _overrides(args) -> dict[str, dict]:
     return {
         "mavlink": {"urls": args.mavlink, "gcs_urls": [] if args.no_gcs else args.gcs, "autopilot": args.autopilot,
                     "signing_key_file": args.signing_key},
-        "clock": {"mode": args.clock},
+        "clock": {"mode": args.clock, "lockstep_timeout_s": args.lockstep_timeout,
+                  "lockstep_timeout_action": args.lockstep_timeout_action},
         "zenoh": {"listen": [] if client_only else args.zenoh_listen, "connect": args.zenoh_connect, "mode": args.zenoh_mode,
                   "namespace": args.namespace},
         "frames": {"encoding": args.frame_encoding, "ros2_format": args.ros2_format},

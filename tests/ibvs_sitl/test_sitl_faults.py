@@ -173,3 +173,31 @@ def test_a_companion_killed_in_flight_and_restarted_does_not_take_the_vehicle_ba
             again.stop()
     assert failsafe != OFFBOARD
     assert "already armed" in log and "what=offboard" not in log and "what=arm" not in log
+
+
+def test_lockstep_over_a_slow_link_says_so_and_a_stall_past_the_timeout_ends_the_run():
+    # 50 ms each way: one exchange per round trip (0.04x real time at 250 Hz); the plant used to
+    # crawl on without a word
+    from tests.processes import DelayProxy
+    from tests.sitl_run import companion_command
+
+    with sitl(plant_extra=("--lockstep-timeout", "0.5", "--lockstep-timeout-action", "end"), start_companion=False) as run:
+        with DelayProxy(run.mavlink_port, 0.0) as proxy:
+            run.companion = Process(companion_command(proxy.port, run.zenoh_port))
+            try:
+                deadline = time.monotonic() + 60.0
+                while run.truth.release_time_s() is None and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                gcs = run.observer()
+                hello(gcs)
+                proxy.delay_s = 0.050
+                slow = wait_for(gcs, "STATUSTEXT", 30.0, lambda m: m.text.startswith("lockstep slow"))
+                proxy.delay_s = 0.6  # a round trip of 1.2 s, past the 0.5 s timeout
+                code = run.plant.popen.wait(30.0)
+            finally:
+                run.companion.stop()
+    log = run.plant.output()
+    wait_ms = float(slow.text.split(": ")[1].split(" ms")[0])
+    assert 80.0 <= wait_ms <= 400.0, slow.text
+    assert code == 4, log[-2000:]
+    assert "run ended" in log and "within 0.5 s" in log and "the link was slow" in log, log[-2000:]
