@@ -77,12 +77,14 @@ class FcuShell:
     # ---- events ---------------------------------------------------------------------------
     def handle(self, link: FcuLink, event, now_s: float) -> None:
         """React to one event from the flight controller."""
-        if not isinstance(event, BadInput):
+        if type(event) is ImuSample:  # the one of every step first: most events are samples
             self.step.on_fcu_input(now_s)
-        if isinstance(event, ImuSample):
             self._last_imu_wall_s = now_s
             self._control(link, event)
-        elif isinstance(event, Attitude):
+            return
+        if not isinstance(event, BadInput):
+            self.step.on_fcu_input(now_s)
+        if isinstance(event, Attitude):
             self.attitude_q = event.quat_enu_flu
         elif isinstance(event, Heartbeat):
             if event.stack != self.flight_stack:

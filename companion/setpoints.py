@@ -56,7 +56,7 @@ class RateCommand:
     """Body rates (rad/s, FRD) and thrust [0, 1]; optionally the attitude target (w, x, y, z:
     FRD -> NED) to send with them."""
 
-    rates_frd_rad_s: np.ndarray
+    rates_frd_rad_s: tuple[float, float, float]
     thrust_norm: float
     attitude_ned_frd: np.ndarray | None = None
 
@@ -94,7 +94,7 @@ class SetpointMapper:
             attitude = None
             if self.config.rates_with_attitude and attitude_enu_flu is not None:
                 attitude = quat_enu_flu_to_ned_frd(np.asarray(attitude_enu_flu, dtype=float))
-            return RateCommand(np.array([gx + tx / kx, -(gy + ty / ky), -(gz + tz / kz)]), thrust, attitude)
+            return RateCommand((gx + tx / kx, -(gy + ty / ky), -(gz + tz / kz)), thrust, attitude)
         torque = flu_to_frd(torque_flu_nm) / np.asarray(self.config.torque_max_nm)
         if np.any(np.abs(torque) > 1.0):
             self.torque_saturations += 1

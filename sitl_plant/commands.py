@@ -62,8 +62,8 @@ def vehicle_command(plant: Plant, personality: Personality, command: int, params
 def attitude_target(personality: Personality, type_mask: int, q_ned_frd, rates_frd_rad_s, thrust: float) -> Setpoint | str:
     """SET_ATTITUDE_TARGET's fields as a setpoint, or why they are none: type_mask 128 body rates
     + thrust; 7 attitude + thrust; 0 attitude, body rates fed forward and thrust."""
-    roll, pitch, yaw = (float(v) for v in rates_frd_rad_s)  # plain floats: the 250 Hz-1 kHz path
-    thrust = float(thrust)
+    roll, pitch, yaw = rates_frd_rad_s
+    roll, pitch, yaw, thrust = float(roll), float(pitch), float(yaw), float(thrust)  # plain floats: the 250 Hz-1 kHz path
     finite = math.isfinite
     if not (finite(roll) and finite(pitch) and finite(yaw) and finite(thrust) and all(map(finite, q_ned_frd))):
         return "non-finite SET_ATTITUDE_TARGET"
@@ -74,7 +74,7 @@ def attitude_target(personality: Personality, type_mask: int, q_ned_frd, rates_f
             return "SET_ATTITUDE_TARGET ignores the attitude and a roll or pitch rate: no setpoint (PX4's rule)"
         if type_mask & 0b100:
             yaw = 0.0  # the yaw rate ignored: none asked
-        return RateSetpoint(np.array((roll, -pitch, -yaw)), thrust)  # FRD -> FLU
+        return RateSetpoint((roll, -pitch, -yaw), thrust)  # FRD -> FLU
     rates = np.array((roll, pitch, yaw))
     q = np.array(q_ned_frd, dtype=float)
     norm = float(np.linalg.norm(q))

@@ -130,7 +130,7 @@ FC_BOUNDS = {
 class RateSetpoint:
     """Body rates (rad/s, FLU) and normalized thrust [0, 1]."""
 
-    rates_flu_rad_s: np.ndarray
+    rates_flu_rad_s: tuple[float, float, float]
     thrust_norm: float
 
 
