@@ -1,11 +1,15 @@
-"""A child process with its log file, ended for sure: SIGTERM, then SIGKILL of its group after a timeout."""
+"""A child process with its log file, ended for sure: SIGTERM, then SIGKILL of its group after a
+timeout; on Linux it also gets SIGTERM when the process that started it dies, however it dies
+(``PR_SET_PDEATHSIG``), so a killed ``ibvs-sitl`` never leaves a plant or a companion running."""
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import socket
 import subprocess
+import sys
 from pathlib import Path
 
 __all__ = ["ChildFailed", "ChildProcess", "free_port"]
@@ -23,6 +27,20 @@ def _inherited_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if not k.startswith("IBVS_")}
 
 
+_PR_SET_PDEATHSIG = 1
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def _dies_with(parent_pid: int):
+    """A ``preexec_fn``: SIGTERM to the child when the thread that started it ends (on Linux, the
+    parent's death), and at once if the parent is gone already."""
+    def preexec() -> None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent_pid:
+            os.kill(os.getpid(), signal.SIGTERM)
+    return preexec if _LIBC is not None else None
+
+
 class ChildFailed(RuntimeError):
     """A child process exited before its work was over."""
 
@@ -33,14 +51,16 @@ class ChildFailed(RuntimeError):
 
 class ChildProcess:
     """``args`` started in a session of its own, stdout and stderr into ``log_path``; ``cpus``: the
-    CPUs it may run on (set as it starts, before its interpreter has started a thread)."""
+    CPUs it may run on (set as it starts, before its interpreter has started a thread). Start it
+    from a thread that lives as long as it should: on Linux it is ended when that thread ends."""
 
     def __init__(self, name: str, args: list[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None,
                  cpus: set[int] | None = None):
         self.name, self.args, self.log_path = name, args, Path(log_path)
         self._log = open(self.log_path, "wb")
         self.popen = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, cwd=cwd,
-                                      env={**_inherited_env(), **(env or {})}, start_new_session=True)
+                                      env={**_inherited_env(), **(env or {})}, start_new_session=True,
+                                      preexec_fn=_dies_with(os.getpid()))
         if cpus:
             try:
                 os.sched_setaffinity(self.popen.pid, cpus)

@@ -24,12 +24,23 @@ def free_tcp_port() -> int:
 
 
 class Process(ChildProcess):
-    """A test's child process, logging to a temporary file."""
+    """A test's child process, logging to a temporary file that :meth:`stop` removes (its text kept)."""
 
     def __init__(self, args: list[str], cwd: Path | None = None, env: dict | None = None):
         log = tempfile.NamedTemporaryFile(prefix="proc-", suffix=".log", delete=False)
         log.close()
+        self._final_output: str | None = None
         super().__init__(Path(args[2] if len(args) > 2 else args[0]).name, args, Path(log.name), env, cwd)
+
+    def output(self) -> str:
+        return self._final_output if self._final_output is not None else super().output()
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        code = super().stop(timeout_s)
+        if self._final_output is None:
+            self._final_output = super().output()
+            self.log_path.unlink(missing_ok=True)
+        return code
 
 
 @contextmanager

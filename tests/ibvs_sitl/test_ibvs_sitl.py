@@ -119,6 +119,34 @@ def test_ctrl_c_or_sigterm_ends_every_child(tmp_path, signum):
     assert _processes_with(str(folder)) == []
 
 
+def test_a_killed_ibvs_sitl_leaves_no_plant_or_companion_running(tmp_path):
+    # a harness that stops ibvs-sitl with SIGKILL (or SIGTERM, then SIGKILL after its grace time)
+    # used to leave both children running: they are in sessions of their own, out of its group
+    proc, folder = _start_and_wait_for_children(tmp_path)
+    assert len(_processes_with(str(folder))) == 2
+    proc.kill()
+    proc.communicate(timeout=60)
+    deadline = time.monotonic() + 15.0
+    while _alive(_processes_with(str(folder))) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = _alive(_processes_with(str(folder)))
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
+
+
+def _alive(pids: list[int]) -> list[int]:
+    """Those of ``pids`` that are not zombies (an orphan's reaper may be slow)."""
+    alive = []
+    for pid in pids:
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":
+                alive.append(pid)
+        except OSError:
+            pass
+    return alive
+
+
 def test_bad_case_file_exits_2_with_the_reason(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(f'[case]\nbase = "{CASES / "case1.toml"}"\n[vehicle]\nmass = 3\n')
