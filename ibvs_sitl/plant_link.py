@@ -48,10 +48,17 @@ class PlantLink:
         self.stack = STACKS[self.personality.name]
         self.streams = Streams(plant.config.telemetry, plant.step_s, self.personality)
         self._stream_interval_us, self._control_rate_hz = stream_interval_us, control_rate_hz
+        self._every = self._periods()
         self._pending: list[FcuEvent] = []
         self._last_imu: ImuSample | None = None
         self.refused: list[str] = []
         self.status_texts = 0
+
+    def _periods(self) -> tuple[int, int, int]:
+        """Steps between two HEARTBEATs, ATTITUDE_QUATERNIONs and HIGHRES_IMUs (0: off), as the
+        stream table says: read once per change of it, not at every step."""
+        every = self.streams.every
+        return every["HEARTBEAT"], every["ATTITUDE_QUATERNION"], every["HIGHRES_IMU"]
 
     # ---- the plant's side, once per physics step ------------------------------------------------
     def announce_frame(self, stamp_us: int) -> None:
@@ -61,9 +68,9 @@ class PlantLink:
     def publish_step(self) -> bool:
         """The telemetry due at the plant's current step, in the server's order; True if it held an
         IMU sample (the companion answers it)."""
-        p, every = self.plant, self.streams.every
+        p = self.plant
         k = p.k
-        heartbeat, attitude, imu = every["HEARTBEAT"], every["ATTITUDE_QUATERNION"], every["HIGHRES_IMU"]
+        heartbeat, attitude, imu = self._every
         if heartbeat and k % heartbeat == 0:
             self._pending.append(self._heartbeat())
         if attitude and k % attitude == 0:
@@ -103,6 +110,7 @@ class PlantLink:
             interval = stream_interval_us(self._stream_interval_us, self.stack, self._control_rate_hz)
             for message in STREAMED_MESSAGES if interval > 0 else ():
                 self.streams.set_interval(message, interval)
+            self._every = self._periods()
             return
         command, p1, p2 = command_of(request, self.stack)
         if command == mav.MAV_CMD_REQUEST_MESSAGE:  # REQUEST_MESSAGE HEARTBEAT: sent at once
