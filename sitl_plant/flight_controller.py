@@ -26,10 +26,12 @@ Actuation models, so a companion can invert them exactly:
   per axis (FLU; ``torque_max_nm`` holds the roll, pitch, yaw magnitudes), ``u``
   in [-1, 1].
 
-Offboard rules (PX4's, as real PX4 SITL of upstream main, post-v1.18, showed them): OFFBOARD is
-not entered unless setpoints have streamed at more than ``offboard_min_rate_hz`` for at least
-``offboard_min_stream_s``, yet the request is answered ACCEPTED all the same (PX4 does; only the
-heartbeat tells whether the mode changed) with a STATUSTEXT saying why; setpoints move nothing
+Offboard rules (PX4's, as its commander's ``offboardCheck.cpp`` has them and real PX4 SITL of
+upstream main, post-v1.18, showed them): OFFBOARD is not entered unless the last setpoint is newer
+than ``offboard_loss_timeout_s`` (COM_OF_LOSS_T; no minimum stream length: one setpoint just
+before the request is enough, as MAVSDK's examples send it), yet the request is answered ACCEPTED
+all the same (PX4 does; only the heartbeat tells whether the mode changed) with a STATUSTEXT saying
+why; setpoints move nothing
 while disarmed; in OFFBOARD, no setpoint for ``offboard_loss_timeout_s`` is a failsafe: AUTO_RTL
 (PX4's action with no RC; real PX4 switched ~1.8 s after the last setpoint, with COM_OF_LOSS_T
 1 s), ``offboard_loss_action = "land"``: AUTO_LAND. The emulation has no position control, so RTL
@@ -92,8 +94,6 @@ class FcParams:
     vz_integral_1_s2: float = 2.0
     land_speed_m_s: float = 0.5
     offboard_loss_timeout_s: float = 1.0
-    offboard_min_rate_hz: float = 2.0
-    offboard_min_stream_s: float = 1.0
     offboard_needs_stream: bool = True
     offboard_loss_action: str = "rtl"
     mass_kg: float = 0.9
@@ -118,8 +118,6 @@ FC_BOUNDS = {
     "vz_integral_1_s2": (0.0, 100.0),
     "land_speed_m_s": (0.1, 5.0),
     "offboard_loss_timeout_s": (0.1, 60.0),  # PX4's COM_OF_LOSS_T: 0-60 s
-    "offboard_min_rate_hz": (0.5, 1000.0),
-    "offboard_min_stream_s": (0.0, 10.0),
     "mass_kg": (0.01, 1000.0),
     "gravity_m_s2": (0.1, 100.0),
 }
@@ -181,7 +179,6 @@ class FlightController:
     events: list[str] = field(default_factory=list)
     setpoint: Setpoint | None = None
     last_setpoint_s: float = -math.inf
-    stream_start_s: float = math.inf
     setpoints_received: int = 0
     setpoints_ignored_disarmed: int = 0
     failsafe_count: int = 0
@@ -192,24 +189,20 @@ class FlightController:
     # ---- inputs -----------------------------------------------------------------
     def on_setpoint(self, setpoint: Setpoint, now_s: float) -> None:
         """Record a setpoint (and the stream it belongs to)."""
-        if now_s - self.last_setpoint_s > 1.0 / self.params.offboard_min_rate_hz:
-            self.stream_start_s = now_s
         self.last_setpoint_s = now_s
         self.setpoint = setpoint
         self.setpoints_received += 1
         if not self.armed:
             self.setpoints_ignored_disarmed += 1
 
-    def stream_ok(self, now_s: float) -> bool:
-        """True if setpoints are streaming fast enough, for long enough, to enter OFFBOARD."""
-        p = self.params
-        fresh = now_s - self.last_setpoint_s <= 1.0 / p.offboard_min_rate_hz
-        return fresh and now_s - self.stream_start_s >= p.offboard_min_stream_s
+    def setpoint_recent(self, now_s: float) -> bool:
+        """True if the last setpoint is newer than ``offboard_loss_timeout_s``: PX4's condition for
+        OFFBOARD (``offboardCheck.cpp``: the last offboard_control_mode within COM_OF_LOSS_T)."""
+        return now_s - self.last_setpoint_s < self.params.offboard_loss_timeout_s
 
     def request_mode(self, mode: Mode, now_s: float, quat: np.ndarray) -> CommandResult:
-        if mode == Mode.OFFBOARD and self.params.offboard_needs_stream and not self.stream_ok(now_s):
-            p = self.params
-            reason = f"offboard refused: no setpoint stream (need >{p.offboard_min_rate_hz:g} Hz for >={p.offboard_min_stream_s:g} s)"
+        if mode == Mode.OFFBOARD and self.params.offboard_needs_stream and not self.setpoint_recent(now_s):
+            reason = f"offboard refused: no setpoint in the last {self.params.offboard_loss_timeout_s:g} s"
             self.events.append(reason)
             return CommandResult(ACCEPTED, reason)  # as PX4: acknowledged, the mode unchanged
         self._set_mode(mode, quat)

@@ -49,8 +49,6 @@ PARAMS = (
     *[_fc(f"FC_RATE_K_{a}", "rate_gain_nm_s", i) for i, a in enumerate("XYZ")],
     *[_fc(f"FC_ATT_K_{a}", "attitude_gain_1_s", i) for i, a in enumerate("XYZ")],
     _fc("COM_OF_LOSS_T", "offboard_loss_timeout_s"),
-    _fc("FC_OFB_MIN_HZ", "offboard_min_rate_hz"),
-    _fc("FC_OFB_MIN_S", "offboard_min_stream_s"),
     _fc("MPC_LAND_SPEED", "land_speed_m_s"),
     Param("SIM_MASS_KG", Section.SIM, "mass_kg", writable=False),
     Param("SIM_STEP_S", Section.SIM, "step_s", writable=False),

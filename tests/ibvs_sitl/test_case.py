@@ -103,7 +103,7 @@ def test_plant_config_file_loads_and_rejects_unknown_keys(tmp_path):
 
 @pytest.mark.parametrize("text, message", [
     ("[flight_controller]\nthrust_max_n = inf\n", r"\[flight_controller\] thrust_max_n"),
-    ("[flight_controller]\noffboard_min_rate_hz = 0.0\n", r"\[flight_controller\] offboard_min_rate_hz"),
+    ("[flight_controller]\noffboard_loss_timeout_s = 0.0\n", r"\[flight_controller\] offboard_loss_timeout_s"),
     ("[frames]\njpeg_quality = 500\n", r"\[frames\] jpeg_quality"),
     ("[camera]\nwidth_px = 8000\nheight_px = 8000\n", r"\[camera\] width_px"),
     ("[rotors]\nmax_thrust_n = -1.0\n", r"\[rotors\]"),

@@ -51,8 +51,7 @@ def main(url: str, hover_thrust: float, climb_thrust: float, climb_s: float, hol
 
         streamer = threading.Thread(target=stream, daemon=True)
         streamer.start()
-        time.sleep(1.5)  # PX4 wants the stream before the mode switch
-        action.arm()
+        action.arm()  # then start offboard at once, as MAVSDK's examples do (PX4 wants one recent setpoint)
         report["steps"].append("arm")
         offboard.start()
         report["steps"].append("offboard")

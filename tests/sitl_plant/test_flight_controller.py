@@ -22,22 +22,21 @@ def _stream(fc, t0, t1, rate_hz=50.0):
     return t
 
 
-def test_offboard_needs_a_stream_faster_than_2hz_for_a_second_yet_px4_acks_it_accepted():
+def test_offboard_needs_a_setpoint_newer_than_com_of_loss_t_yet_px4_acks_it_accepted():
     """Real PX4 SITL (upstream main, post-v1.18) answered DO_SET_MODE OFFBOARD with no setpoint
-    stream ACCEPTED and stayed in its mode: only the heartbeat tells."""
+    ACCEPTED and stayed in its mode: only the heartbeat tells. PX4's commander (offboardCheck.cpp)
+    asks for the last offboard_control_mode within COM_OF_LOSS_T, no stream length."""
     fc = FlightController()
     result = fc.request_mode(Mode.OFFBOARD, 0.0, LEVEL)
     assert result.accepted and fc.mode == Mode.STABILIZED
     assert "offboard refused" in fc.events[-1] and "offboard refused" in result.reason
-    t = _stream(fc, 0.0, 0.5)
-    assert fc.request_mode(Mode.OFFBOARD, t, LEVEL).accepted and fc.mode == Mode.STABILIZED
-    t = _stream(fc, t, 1.2)
-    assert fc.request_mode(Mode.OFFBOARD, t, LEVEL).accepted and fc.mode == Mode.OFFBOARD
-    # a 1 Hz stream is not a stream
-    slow = FlightController()
-    t = _stream(slow, 0.0, 3.0, rate_hz=1.0)
-    slow.request_mode(Mode.OFFBOARD, t - 1.0, LEVEL)
-    assert slow.mode == Mode.STABILIZED
+    fc.on_setpoint(RateSetpoint((0.0, 0.0, 0.0), 0.4), 1.0)  # one setpoint, as MAVSDK's examples send it
+    assert fc.request_mode(Mode.OFFBOARD, 1.001, LEVEL).accepted and fc.mode == Mode.OFFBOARD
+    # a setpoint older than COM_OF_LOSS_T (1 s) is not recent
+    old = FlightController()
+    _stream(old, 0.0, 0.5)
+    old.request_mode(Mode.OFFBOARD, 1.6, LEVEL)
+    assert old.mode == Mode.STABILIZED
 
 
 def test_disarmed_outputs_nothing_and_counts_ignored_setpoints():

@@ -93,9 +93,10 @@ def _mode_after(link, seconds=0.6):
     return wait_for(link, "HEARTBEAT", 2.0).custom_mode
 
 
-def test_offboard_needs_a_stream_and_is_acked_accepted_without_one_as_px4_does(plant):
+def test_offboard_needs_a_recent_setpoint_and_is_acked_accepted_without_one_as_px4_does(plant):
     """Real PX4 SITL (upstream main, post-v1.18) answered DO_SET_MODE OFFBOARD with no setpoint
-    stream ACCEPTED and stayed in its mode: a companion must read the mode from the heartbeat."""
+    ACCEPTED and stayed in its mode: a companion must read the mode from the heartbeat. PX4's
+    commander (offboardCheck.cpp) asks only for a setpoint newer than COM_OF_LOSS_T."""
     link, _ = plant
     ack = _command(link, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
     assert ack.result == mav.MAV_RESULT_ACCEPTED
@@ -103,12 +104,14 @@ def test_offboard_needs_a_stream_and_is_acked_accepted_without_one_as_px4_does(p
     assert text.severity == mav.MAV_SEVERITY_WARNING
     assert _mode_after(link) == STABILIZED
     assert _command(link, 31000).result == mav.MAV_RESULT_UNSUPPORTED
-    # half a second of stream is not enough ...
-    _stream_rates(link, 0.5)
+    # a setpoint older than COM_OF_LOSS_T (1 s) is not enough ...
+    _stream_rates(link, 0.1, thrust=0.0)
+    time.sleep(1.3)
     assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
     assert _mode_after(link, 0.0) == STABILIZED
-    # ... more than a second at 50 Hz is (at zero thrust: it stays on the ground once armed)
-    _stream_rates(link, 1.2, thrust=0.0)
+    # ... one just before the request is, as MAVSDK's examples send it (at zero thrust: it stays
+    # on the ground once armed)
+    link.mav.set_attitude_target_send(0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, 0.0)
     assert _command(link, mav.MAV_CMD_DO_SET_MODE, 1, 6).result == mav.MAV_RESULT_ACCEPTED
     assert _mode_after(link, 0.0) == OFFBOARD
     assert _command(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
@@ -210,7 +213,7 @@ def test_parameters_read_and_set_round_trip(plant):
 
 
 @pytest.mark.parametrize("name, bad, kept", [
-    ("FC_OFB_MIN_HZ", 0.0, 2.0),      # would divide by zero and refuse every setpoint
+    ("FC_RATE_K_X", 0.0, 1.5),        # would leave the roll axis without a rate loop
     ("COM_OF_LOSS_T", 1e6, 1.0),      # would remove the offboard-loss failsafe
     ("MPC_LAND_SPEED", 0.0, 0.5),     # would hover instead of landing
     ("FC_THR_MAX_N", math.inf, 24.0),
