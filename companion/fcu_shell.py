@@ -77,16 +77,19 @@ class FcuShell:
     # ---- events ---------------------------------------------------------------------------
     def handle(self, link: FcuLink, event, now_s: float) -> None:
         """React to one event from the flight controller."""
-        if type(event) is ImuSample:  # the one of every step first: most events are samples
+        kind = type(event)
+        if kind is ImuSample:  # the two of every exchange first
             self.step.on_fcu_input(now_s)
             self._last_imu_wall_s = now_s
             self._control(link, event)
             return
+        if kind is Attitude:
+            self.step.on_fcu_input(now_s)
+            self.attitude_q = event.quat_enu_flu
+            return
         if not isinstance(event, BadInput):
             self.step.on_fcu_input(now_s)
-        if isinstance(event, Attitude):
-            self.attitude_q = event.quat_enu_flu
-        elif isinstance(event, Heartbeat):
+        if isinstance(event, Heartbeat):
             if event.stack != self.flight_stack:
                 self.flight_stack = event.stack
                 log_event(log, "flight_stack", name=event.stack)
