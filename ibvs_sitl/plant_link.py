@@ -48,18 +48,19 @@ class PlantLink:
         self.stack = STACKS[self.personality.name]
         self.streams = Streams(plant.config.telemetry, plant.step_s, self.personality)
         self._stream_interval_us, self._control_rate_hz = stream_interval_us, control_rate_hz
-        self._every = self._periods()
-        self._next_due = 0  # the first step at which one of the three is due
+        self._every, self._due_every = self._periods()
         self._pending: list[FcuEvent] = []
         self._last_imu: ImuSample | None = None
         self.refused: list[str] = []
         self.status_texts = 0
 
-    def _periods(self) -> tuple[int, int, int]:
+    def _periods(self) -> tuple[tuple[int, int, int], int]:
         """Steps between two HEARTBEATs, ATTITUDE_QUATERNIONs and HIGHRES_IMUs (0: off), as the
-        stream table says: read once per change of it, not at every step."""
+        stream table says, and the steps between two at which any is due (their gcd; 0: none):
+        read once per change of the table, not at every step."""
         every = self.streams.every
-        return every["HEARTBEAT"], every["ATTITUDE_QUATERNION"], every["HIGHRES_IMU"]
+        periods = every["HEARTBEAT"], every["ATTITUDE_QUATERNION"], every["HIGHRES_IMU"]
+        return periods, math.gcd(*periods)
 
     # ---- the plant's side, once per physics step ------------------------------------------------
     def announce_frame(self, stamp_us: int) -> None:
@@ -71,10 +72,9 @@ class PlantLink:
         IMU sample (the companion answers it)."""
         p = self.plant
         k = p.k
-        if k < self._next_due:  # most steps: nothing due
+        if not self._due_every or k % self._due_every:  # most steps: nothing due
             return False
         heartbeat, attitude, imu = self._every
-        self._next_due = min((k // every + 1) * every for every in self._every if every) if any(self._every) else k + 1
         if heartbeat and k % heartbeat == 0:
             self._pending.append(self._heartbeat())
         if attitude and k % attitude == 0:
@@ -114,7 +114,7 @@ class PlantLink:
             interval = stream_interval_us(self._stream_interval_us, self.stack, self._control_rate_hz)
             for message in STREAMED_MESSAGES if interval > 0 else ():
                 self.streams.set_interval(message, interval)
-            self._every, self._next_due = self._periods(), 0
+            self._every, self._due_every = self._periods()
             return
         command, p1, p2 = command_of(request, self.stack)
         if command == mav.MAV_CMD_REQUEST_MESSAGE:  # REQUEST_MESSAGE HEARTBEAT: sent at once
