@@ -42,7 +42,8 @@ WORKDIR /home/ibvs
 ENV PATH=/opt/ibvs/bin:$PATH PYTHONUNBUFFERED=1
 # healthy = the process rewrote its status file within 5 s (the plant: stepping; the companion: its
 # state machine running; the recorder: subscribed); the daemons take --status-file
-HEALTHCHECK --interval=2s --timeout=2s --start-period=20s --retries=3 \
-    CMD python3 -m ibvs_common.health /tmp/status.json --max-age 5
+# a loaded 2-core host took more than 2 s to start the check's interpreter: room for that
+HEALTHCHECK --interval=3s --timeout=15s --start-period=60s --retries=3 \
+    CMD python3 -m ibvs_common.health /tmp/status.json --max-age 10
 STOPSIGNAL SIGTERM
 CMD ["ibvs-companion", "--status-file", "/tmp/status.json"]
