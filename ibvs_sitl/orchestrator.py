@@ -142,10 +142,11 @@ class Observer:
         with self.lock:
             return self.truth[-1]["time_us"] * 1e-6 if self.truth else -1.0
 
-    def lockstep_note(self) -> str | None:
-        """What the plant last said of a slow lockstep link (its event), or None if it never did."""
+    def lockstep_note(self, since_s: float = -1.0) -> str | None:
+        """What the plant last said of its lockstep link (its event) since ``since_s`` (sim s), or
+        None if it said nothing."""
         with self.lock:
-            said = [e["text"] for e in self.events if e["text"].startswith("lockstep")]
+            said = [e["text"] for e in self.events if e["text"].startswith("lockstep") and e["time_us"] * 1e-6 >= since_s]
         return said[-1] if said else None
 
     def release_time_s(self) -> float | None:
@@ -281,8 +282,9 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     run, extra = _trajectory(case, obs, t0, t0 + duration_s)
     summary = summarize(run, case.info.name, wall_s, output_mode, case.controller_mode, case.timing.setpoint_rate_hz)
     summary["failsafe_events"] = extra["failsafe_events"]
-    if obs.lockstep_note() is not None:  # the plant said its lockstep link was slow
-        summary["lockstep_link"] = obs.lockstep_note()
+    note = obs.lockstep_note(since_s=t0)
+    if note is not None:  # the plant said its lockstep link was slow in flight (or fast again)
+        summary["lockstep_link"] = note
     steps = extra["steps"]
     write_run_folder(case, run, summary, folder, {**{name: steps[name] for name in _STEP_EXTRAS}, "release_time_s": np.array(t0)})
     shutil.rmtree(folder / "bag", ignore_errors=True)

@@ -49,7 +49,7 @@ def test_sitl_run_json_summary_folder_and_no_children_left(tmp_path):
     proc = _run(tmp_path, "--json", "--duration", "3")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
-    assert set(summary) == SUMMARY_KEYS | {"run_folder"}
+    assert set(summary) - {"lockstep_link"} == SUMMARY_KEYS | {"run_folder"}  # that one only on a slow link
     run_folder = Path(summary.pop("run_folder"))
     assert summary["case"] == "case1" and summary["output_mode"] == "rates" and summary["sim_time_s"] >= 2.9
     assert summary["control_rate_hz"] == 250.0  # body rates' default: a setpoint every 4 physics steps
