@@ -16,7 +16,7 @@ connected: one connection that never sends a byte keeps every real client out. H
 
 ``fd`` is a selector's descriptor that is readable when a client has data or a connection waits,
 so ``select`` on it works as on any pymavlink link. Counts: :attr:`TcpServerLink.dropped` by
-reason (``dropped.counts``; the first of each reason is logged), :attr:`TcpServerLink.refused`.
+reason (``dropped.counts``, newcomers refused under ``refused``; the first of each reason is logged).
 """
 
 from __future__ import annotations
@@ -64,7 +64,6 @@ class TcpServerLink(mavutil.mavtcpin):
         self.clients: dict[socket.socket, _Client] = {}
         self.current: _Client | None = None  # whose bytes the link's parser holds
         self.dropped = OnceLog(log)  # counts by reason; logs the first of each
-        self.refused = 0
 
     # ---- clients --------------------------------------------------------------------------
     def _accept(self, now: float) -> None:
@@ -73,7 +72,6 @@ class TcpServerLink(mavutil.mavtcpin):
         except OSError:
             return
         if len(self.clients) >= MAX_TCP_CLIENTS and not self._make_room(now):
-            self.refused += 1
             self.dropped("refused", f"{MAX_TCP_CLIENTS} clients already speak MAVLink: a newcomer closed", "tcp_client_dropped")
             sock.close()
             return
