@@ -10,9 +10,10 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
-__all__ = ["ChildFailed", "ChildProcess", "free_port"]
+__all__ = ["ChildFailed", "ChildProcess", "free_port", "stop_all"]
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
@@ -27,6 +28,8 @@ def _inherited_env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if not k.startswith("IBVS_")}
 
 
+_KILLED_EXIT_S = 5.0
+"""How long a SIGKILLed process group may take to be reaped (a loaded host)."""
 _PR_SET_PDEATHSIG = 1
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 
@@ -79,14 +82,30 @@ class ChildProcess:
         if code is not None:
             raise ChildFailed(self.name, code, self.tail())
 
-    def stop(self, timeout_s: float = 5.0) -> int:
-        """End the process (and anything it started); returns its exit code."""
+    def terminate(self) -> None:
+        """SIGTERM, if it still runs (:meth:`stop` then waits for it)."""
         if self.popen.poll() is None:
             self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.popen.pid, signal.SIGKILL)
-                self.popen.wait(timeout_s)
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        """End the process (and anything it started): SIGTERM, then after ``timeout_s`` SIGKILL of
+        its process group; returns its exit code."""
+        self.terminate()
+        try:
+            self.popen.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+            self.popen.wait(_KILLED_EXIT_S)
         self._log.close()
         return self.popen.returncode
+
+
+def stop_all(children, timeout_s: float = 5.0) -> None:
+    """End several children at once: SIGTERM to each (in the given order), then the same
+    ``timeout_s`` for all of them together before SIGKILL, so stopping N costs one grace period."""
+    children = list(children)
+    for child in children:
+        child.terminate()
+    deadline = time.monotonic() + timeout_s
+    for child in children:
+        child.stop(max(0.0, deadline - time.monotonic()))

@@ -50,7 +50,7 @@ from ibvs_common.tomlconfig import ConfigError, to_toml
 from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.ardupilot_sitl import arducopter_args, companion_for_ardupilot
 from ibvs_sitl.case import Case, load_case, with_control_rate, with_output
-from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
+from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port, stop_all
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
 from ibvs_sitl.metrics import summarize
@@ -400,9 +400,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
                 if exc.code is not None:
                     raise
                 raise ChildFailed("ibvs-companion", None, f"{exc.tail}\n{children[-1].tail()}") from None
-            for child in reversed(children):
-                child.stop()
+            stop_all(reversed(children))
     finally:
-        for child in reversed(children):
-            child.stop()
+        stop_all(reversed(children))
     return finish_run(case, obs, t0, duration, wall, case.timing.output_mode, folder), folder

@@ -27,7 +27,7 @@ import numpy as np
 from ibvs_common import topics
 from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.case import load_case
-from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port
+from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port, stop_all
 from ibvs_sitl.orchestrator import write_configs
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
@@ -141,8 +141,7 @@ def soak(case_path: str | Path, minutes: float, out_root: Path, junk_hz: float =
                     next_sample = now + every_s
                 time.sleep(0.01)
     finally:
-        for child in reversed(children):
-            child.stop()
+        stop_all(reversed(children))
         for s in junk:
             s.close()
     result = _result(rows, minutes, junk_hz, rss_band_mb)
