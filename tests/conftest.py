@@ -5,7 +5,8 @@ from pathlib import Path
 import pytest
 
 from ibvs_sitl.case import load_case
-from tests.leftover_children import pytest_runtest_call, pytest_runtest_setup, pytest_runtest_teardown  # noqa: F401 (hooks)
+from tests.leftover_children import (  # noqa: F401 (hooks)
+    pytest_keyboard_interrupt, pytest_runtest_call, pytest_runtest_setup, pytest_runtest_teardown)
 
 ROOT = Path(__file__).resolve().parent.parent
 CASES = ROOT / "configs" / "cases"
