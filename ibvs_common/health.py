@@ -14,10 +14,12 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["StatusFile", "main"]
+__all__ = ["StatusFile", "kept_fresh", "main"]
 
 
 class StatusFile:
@@ -51,6 +53,27 @@ class StatusFile:
         if self.failures:
             print(f"{self.path}: status written again after {self.failures} failures", file=sys.stderr, flush=True)
             self.failures = 0
+
+
+@contextmanager
+def kept_fresh(status: StatusFile, **state):
+    """Rewrite ``status`` with ``state`` every period from a thread while the block runs (work
+    that cannot call :meth:`StatusFile.update` itself, such as writing a run's files, stays healthy)."""
+    done = threading.Event()
+
+    def refresh() -> None:
+        while True:
+            status.update(**state)
+            if done.wait(status.period_s):
+                return
+
+    thread = threading.Thread(target=refresh, name="status-refresh", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
 
 
 def main(argv: list[str] | None = None) -> int:

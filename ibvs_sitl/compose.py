@@ -9,7 +9,8 @@ runs on TCP 7447, as ``ibvs-sitl run --zenoh-router`` does), subscribes, and
 only then reports itself healthy so that compose starts the plant and then the
 companion. It waits for the release and the case's duration (or
 ``--duration``) and writes ``summary.json``, ``figure.png``, ``telemetry.npz``
-and ``bag/`` into ``DIR`` (the companion writes ``companion.tlog`` there). Its exit ends the compose run.
+and ``bag/`` into ``DIR`` (the companion writes ``companion.tlog`` there), healthy and routing
+Zenoh until they are written. Its exit ends the compose run.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import shutil
 import time
 from pathlib import Path
 
-from ibvs_common.health import StatusFile
+from ibvs_common.health import StatusFile, kept_fresh
 from ibvs_common.zenoh_session import open_session
 from ibvs_sitl.case import load_case, with_output
 from ibvs_sitl.orchestrator import Observer, finish_run, observe, wait_for_run, write_configs
@@ -70,4 +71,6 @@ def record(case_path: str | Path, folder: Path, duration_s: float | None = None,
 
         check()
         t0, wall = wait_for_run(obs, duration, started, check, start_timeout_s=_START_TIMEOUT_S)
-    return finish_run(case, obs, t0, duration, wall, case.timing.output_mode, folder)
+        # healthy and routing until the files are written: the pair flies on until this exits
+        with kept_fresh(status, state="writing", sim_time_s=round(obs.latest_time_s(), 3)):
+            return finish_run(case, obs, t0, duration, wall, case.timing.output_mode, folder)
