@@ -1,13 +1,54 @@
-# The ibvs-companion image: ibvs-companion (the default command), sitl-plant and ibvs-sitl.
+# Two images from one file (docker/build.sh builds both):
 #
-#   docker/build.sh                                   # builds it here (local base, prefetched wheels)
-#   docker build -f docker/Dockerfile --build-arg BASE_IMAGE=python:3.11-slim -t ibvs-companion .
+#   --target companion   ibvs-companion: the daemon and ibvs-camera, for the drone's companion
+#                        computer (x86-64 or arm64); no shell, no harness; <= 350 MB
+#   --target sitl        ibvs-sitl: everything (ibvs-sitl, sitl-plant, ibvs-companion, the recorder
+#                        of docker/compose.yaml), for SITL runs and CI
+#
+#   docker/build.sh                                   # both, here (local base, prefetched wheels)
+#   docker/build.sh --platform linux/arm64            # the companion image for arm64 (qemu-user-static)
+#   docker build -f docker/Dockerfile --target sitl --build-arg BASE_IMAGE=python:3.11-slim -t ibvs-sitl .
 #
 # With wheels in docker/wheels/{deps,project}/ (docker/build.sh puts them there) the install uses
 # only them; without, pip takes the dependencies and the build backend from the package index.
 ARG BASE_IMAGE=python:3.11-slim-bookworm
 
-# stage 1: a virtual environment with the dependencies only (cached while they do not change)
+# the companion's environment: docker/companion-requirements.txt, nothing it does not import
+FROM ${BASE_IMAGE} AS companion-deps
+COPY docker/companion-requirements.txt /src/requirements.txt
+COPY docker/wheels/deps /wheels/deps
+RUN python3 -m venv /opt/ibvs \
+ && if ls /wheels/deps/*.whl >/dev/null 2>&1; then set -- --no-index --find-links /wheels/deps; else set --; fi \
+ && /opt/ibvs/bin/pip install --no-cache-dir --no-deps "$@" -r /src/requirements.txt
+
+# the companion image's file system, made in the base and then copied alone into an empty image
+FROM ${BASE_IMAGE} AS companion-root
+COPY --from=companion-deps /opt/ibvs /opt/ibvs
+COPY pyproject.toml README.md LICENSE MANIFEST.in /src/
+COPY ibvs_common /src/ibvs_common
+COPY companion /src/companion
+COPY sitl_plant /src/sitl_plant
+COPY ibvs_sitl /src/ibvs_sitl
+COPY configs /src/configs
+COPY docker/wheels/project /wheels/project
+COPY docker/slim-root.sh /slim-root.sh
+RUN if ls /wheels/project/*.whl >/dev/null 2>&1; then set -- /wheels/project/*.whl; else set -- /src; fi \
+ && /opt/ibvs/bin/pip install --no-cache-dir --no-index --no-deps "$@" \
+ && sh /slim-root.sh /slim
+
+FROM scratch AS companion
+COPY --from=companion-root /slim /
+USER 1000:1000
+WORKDIR /home/ibvs
+# MAVLINK20: pymavlink's MAVLink 2 modules are the ones kept (docker/slim-root.sh)
+ENV PATH=/opt/ibvs/bin:/usr/bin PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1 MAVLINK20=1
+# healthy = the daemon rewrote its status file within 10 s (its state machine is running)
+HEALTHCHECK --interval=3s --timeout=15s --start-period=60s --retries=3 \
+    CMD ["python3", "-m", "ibvs_common.health", "/tmp/status.json", "--max-age", "10"]
+STOPSIGNAL SIGTERM
+CMD ["ibvs-companion", "--status-file", "/tmp/status.json"]
+
+# the SITL image: a virtual environment with all the dependencies (cached while they do not change)
 FROM ${BASE_IMAGE} AS deps
 COPY pyproject.toml /src/pyproject.toml
 COPY docker/wheels/deps /wheels/deps
@@ -20,16 +61,11 @@ RUN python3 -m venv /opt/ibvs \
     fi \
  && find /opt/ibvs -name __pycache__ -prune -exec rm -rf {} +
 
-# stage 2: the runtime: that environment, the project on top, a non-root user
-FROM ${BASE_IMAGE}
+# the SITL runtime: that environment, the project on top, a non-root user
+FROM ${BASE_IMAGE} AS sitl
 COPY --from=deps /opt/ibvs /opt/ibvs
-COPY pyproject.toml README.md LICENSE MANIFEST.in /src/
-COPY ibvs_common /src/ibvs_common
-COPY companion /src/companion
-COPY sitl_plant /src/sitl_plant
-COPY ibvs_sitl /src/ibvs_sitl
-COPY configs /src/configs
-COPY docker/wheels/project /wheels/project
+COPY --from=companion-root /src /src
+COPY --from=companion-root /wheels/project /wheels/project
 RUN if ls /wheels/project/*.whl >/dev/null 2>&1; then \
         /opt/ibvs/bin/pip install --no-cache-dir --no-index --no-deps /wheels/project/*.whl; \
     else \
@@ -40,9 +76,9 @@ RUN if ls /wheels/project/*.whl >/dev/null 2>&1; then \
 USER ibvs
 WORKDIR /home/ibvs
 ENV PATH=/opt/ibvs/bin:$PATH PYTHONUNBUFFERED=1
-# healthy = the process rewrote its status file within 5 s (the plant: stepping; the companion: its
-# state machine running; the recorder: subscribed); the daemons take --status-file
-# a loaded 2-core host took more than 2 s to start the check's interpreter: room for that
+# healthy = the process rewrote its status file within 10 s (the plant: stepping; the companion: its
+# state machine running; the recorder: subscribed, then writing the run folder); the daemons take
+# --status-file; a loaded 2-core host took more than 2 s to start the check's interpreter
 HEALTHCHECK --interval=3s --timeout=15s --start-period=60s --retries=3 \
     CMD python3 -m ibvs_common.health /tmp/status.json --max-age 10
 STOPSIGNAL SIGTERM

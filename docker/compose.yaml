@@ -1,20 +1,23 @@
 # A closed-loop SITL run across containers on a private network, addressed by service name:
-# the recorder (writes the configs, routes Zenoh, records the run), sitl-plant, ibvs-companion.
+# the recorder (writes the configs, routes Zenoh, records the run) and sitl-plant from the SITL
+# image, ibvs-companion from the slim companion image, the one a drone would run.
 #
-#   docker/build.sh                                                    # the image, once
+#   docker/build.sh                                                    # the images, once
 #   docker-compose -f docker/compose.yaml up --abort-on-container-exit --exit-code-from recorder
 #   CASE=case6 RUNS_DIR=/tmp/runs docker-compose -f docker/compose.yaml up --abort-on-container-exit
+#   COMPANION_IMAGE=ibvs-companion:arm64 docker-compose -f docker/compose.yaml up ...  # arm64, emulated
 #   docker-compose -f docker/compose.yaml down
 #
 # The run folder, RUNS_DIR/<case>-compose/ (RUNS_DIR defaults to runs/ at the repository root),
 # gets both configs, both logs, companion.tlog, summary.json, figure.png, telemetry.npz and bag/.
 # Start order: recorder
 # (healthy once it listens and subscribes), then the plant (healthy once it steps), then the
-# companion; the recorder's exit ends the run and compose stops the others (SIGTERM).
+# companion; the recorder stays healthy and keeps routing until the run folder is written, then its
+# exit ends the run and compose stops the others (SIGTERM).
 version: "2.4"
 
 x-service: &service
-  image: ${IMAGE:-ibvs-companion:local}
+  image: ${SITL_IMAGE:-ibvs-sitl:local}
   volumes:
     - ${RUNS_DIR:-../runs}:/runs
   networks: [sitl]
@@ -45,6 +48,7 @@ services:
 
   companion:
     <<: *service
+    image: ${COMPANION_IMAGE:-ibvs-companion:local}
     command: ["ibvs-companion", "--config", "/runs/${CASE:-case1}-compose/companion.toml", "--status-file", "/tmp/status.json",
               "--log-file", "/runs/${CASE:-case1}-compose/companion.log", "--tlog", "/runs/${CASE:-case1}-compose/companion.tlog"]
     stop_grace_period: 5s      # SIGTERM -> LAND request -> exit 0 well within it

@@ -1,4 +1,4 @@
-"""The SITL pair in containers on a real Docker engine: docker/build.sh, docker/compose.yaml, faults.
+"""The SITL pair in containers on a real Docker engine: docker/compose.yaml, under load, and faults.
 
 Every compose project gets a name of its own and is taken down with ``down -v``; each test checks
 that no container, network or volume of its project is left. Skipped, with the reason, where no
@@ -6,106 +6,27 @@ Docker engine answers.
 """
 
 import json
-import os
 import subprocess
 import time
-import uuid
 
 import pytest
 
-from tests.conftest import ROOT
+from tests.docker.conftest import busy_cores
 
 pytestmark = [pytest.mark.process, pytest.mark.docker]
 
-COMPOSE = ROOT / "docker" / "compose.yaml"
 
-
-def _engine() -> str | None:
-    try:
-        proc = subprocess.run(["docker", "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True, timeout=20)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return f"no docker client: {exc}"
-    return None if proc.returncode == 0 else f"no Docker engine answers: {proc.stderr.strip()[:200]}"
-
-
-@pytest.fixture(scope="session")
-def image():
-    reason = _engine()
-    if reason:
-        pytest.skip(reason)
-    proc = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], capture_output=True, text=True, timeout=1800)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    print(proc.stderr.strip().splitlines()[-1])
-    return "ibvs-companion:local"
-
-
-class Project:
-    """One compose project: its name, run folder and commands; ``down`` removes all of it."""
-
-    def __init__(self, tmp_path, case="case1", **env):
-        self.name = f"ibvstest{uuid.uuid4().hex[:8]}"
-        self.runs = tmp_path / "runs"
-        self.folder = self.runs / f"{case}-compose"
-        self.env = {**os.environ, "RUNS_DIR": str(self.runs), "CASE": case, **{k: str(v) for k, v in env.items()}}
-
-    def compose(self, *args, timeout=600):
-        return subprocess.run(["docker-compose", "-p", self.name, "-f", str(COMPOSE), *args], env=self.env,
-                              capture_output=True, text=True, timeout=timeout)
-
-    def container(self, service: str) -> str:
-        return f"{self.name}_{service}_1"
-
-    def recorder_status(self) -> dict:
-        proc = subprocess.run(["docker", "exec", self.container("recorder"), "cat", "/tmp/status.json"],
-                              capture_output=True, text=True, timeout=20)
-        return json.loads(proc.stdout) if proc.returncode == 0 and proc.stdout else {}
-
-    def wait_released(self, after_s: float, timeout_s: float = 180.0) -> float:
-        """Wait until the run is ``after_s`` sim seconds past the release; returns that sim time."""
-        deadline = time.monotonic() + timeout_s
-        release = None
-        while time.monotonic() < deadline:
-            status = self.recorder_status()
-            if status.get("state") == "released":
-                release = release if release is not None else status["sim_time_s"]
-                if status["sim_time_s"] >= release + after_s:
-                    return status["sim_time_s"]
-            time.sleep(0.5)
-        raise AssertionError(f"not {after_s} s past the release within {timeout_s} s\n" + self.compose("logs", "--tail", "30").stdout)
-
-    def left_behind(self) -> list[str]:
-        label = f"label=com.docker.compose.project={self.name}"
-        found = []
-        for kind in (["ps", "-a"], ["network", "ls"], ["volume", "ls"]):
-            out = subprocess.run(["docker", *kind, "-q", "--filter", label], capture_output=True, text=True).stdout.split()
-            found += [f"{kind[0]} {x}" for x in out]
-        return found
-
-    def down(self):
-        proc = self.compose("down", "-v", "--remove-orphans", timeout=120)
-        assert proc.returncode == 0, proc.stderr
-
-
-@pytest.fixture
-def project(image, tmp_path):
-    projects = []
-
-    def make(**kwargs):
-        projects.append(Project(tmp_path, **kwargs))
-        return projects[-1]
-
-    yield make
-    for p in projects:
-        p.down()
-        assert p.left_behind() == []
-
-
-def test_compose_flies_case1_to_convergence_and_leaves_the_run_folder(project):
+def test_compose_flies_case1_to_convergence_on_a_host_whose_cores_are_all_busy(project):
+    # a shared CI host: every core spun by other processes for the whole run (lockstep: the same
+    # flight, only slower); health checks, start-up and shutdown must still meet their timeouts
     p = project()
     started = time.monotonic()
-    proc = p.compose("up", "--abort-on-container-exit", "--exit-code-from", "recorder")
+    with busy_cores(), p.health_watched("recorder") as health:
+        proc = p.compose("up", "--abort-on-container-exit", "--exit-code-from", "recorder", timeout=900)
     wall = time.monotonic() - started
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+    # healthy once started, and so to its exit: through the flight and while it wrote the run folder
+    assert "healthy" in health and "unhealthy" not in health, health
     summary = json.loads((p.folder / "summary.json").read_text())
     assert summary["converged"] is True and 10.0 <= summary["convergence_time_s"] <= 20.0, summary
     assert {"plant.toml", "companion.toml", "plant.log", "companion.log", "figure.png", "telemetry.npz"} <= {f.name for f in p.folder.iterdir()}
