@@ -58,7 +58,7 @@ step() {  # step "what": ends the step before (with its time) and says what come
 docker_build() {  # docker_build TARGET TAG: the Dockerfile's steps as they start, the log kept
     local log=docker/wheels/build.log pattern='^(Step [0-9]+/[0-9]+ :|#[0-9]+ \[)' seen=0 pid i
     local -a lines
-    docker build -f docker/Dockerfile --target "$1" \
+    docker build --force-rm -f docker/Dockerfile --target "$1" \
         --build-arg "BASE_IMAGE=$BASE_IMAGE" -t "$2" . >>"$log" 2>&1 </dev/null &
     pid=$!
     while :; do  # one line per Dockerfile step as it starts (the legacy builder's or BuildKit's)
