@@ -181,12 +181,25 @@ class ControlStep:
             self._rejected = True
             return None, ("non_finite_features", "frame gave non-finite features")
         self._view = _View(s, P, measurement.stamp_ns // 1000, now_us)
-        return FrameFeatures(measurement.stamp_ns, s, measurement.points), None
+        problem = None
+        late_us = now_us - measurement.stamp_ns // 1000
+        if self.config.clock.frame_stamps == "fcu" and late_us > self.config.failsafe.stale_hold_s * 1e6:
+            # used, but never fresh: the state machine waits (or holds) on it, so say why, once
+            problem = ("frame_from_the_past", f"frame stamped {late_us // 1000} ms behind the FC's clock on arrival, more "
+                                              f"than stale_hold_s = {self.config.failsafe.stale_hold_s:g} s: never fresh, "
+                                              "so the companion waits (a camera on another clock, or a slow link?)")
+        return FrameFeatures(measurement.stamp_ns, s, measurement.points), problem
 
     @property
     def fc_time_s(self) -> float | None:
         """The flight controller's clock: the newest IMU stamp (s), None before the first."""
         return None if self._last_imu_us is None else self._last_imu_us * 1e-6
+
+    @property
+    def feature_age_s(self) -> float | None:
+        """The newest usable frame's age at the newest IMU sample (s, by ``frame_stamps``'s clock;
+        None before the first): what the state machine judges freshness by."""
+        return None if self._last_imu_us is None else self._age_s(self._last_imu_us)
 
     def _age_s(self, now_us: int) -> float | None:
         if self._view is None:

@@ -214,7 +214,8 @@ class FcuShell:
                     next_report = now + _REPORT_PERIOD_S
                 self.tick(link, now)
                 if self.status.due():
-                    self.status.update(state=self.step.state.value, setpoints_sent=self.setpoints_sent)
+                    self.status.update(state=self.step.state.value, setpoints_sent=self.setpoints_sent,
+                                       frame_age_ms=self._frame_age_ms())
                 for event in link.receive(_RECEIVE_WAIT_S):
                     try:
                         self.handle(link, event, time.monotonic())
@@ -224,6 +225,11 @@ class FcuShell:
             self.shutdown(link)
             report()
 
+    def _frame_age_ms(self) -> float | str:
+        """The newest usable frame's age (ms, FC clock) as the state machine sees it, or "none"."""
+        age = self.step.feature_age_s
+        return "none" if age is None else round(age * 1e3, 1)
+
     def report_fields(self) -> dict:
         """The counters of the status log line."""
         thrust, torque = self.step.saturations
@@ -231,4 +237,5 @@ class FcuShell:
                     **dict(self.step.counts), **{f"bad_{k}": v for k, v in self.once.counts.items()},
                     thrust_saturations=thrust, torque_saturations=torque,
                     loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4),
+                    frame_age_ms=self._frame_age_ms(),
                     repeated_imu_samples=self.repeated_samples, skipped_imu_samples=self.skipped_samples)

@@ -5,6 +5,7 @@ companion port) and the camera on a real Zenoh session; the companion cannot
 tell it from sitl-plant or PX4.
 """
 
+import json
 import math
 import sys
 import threading
@@ -313,3 +314,32 @@ def test_a_silent_tcp_connection_does_not_keep_the_flight_controller_off_a_tcpin
                 assert heartbeat.get_srcComponent() == 191
             finally:
                 fcu.close()
+
+
+def test_frames_1_s_behind_the_fcus_clock_are_logged_once_with_the_offset_and_the_status_shows_their_age(case1, tmp_path):
+    # the FC's clock runs 1 s ahead of the camera's stamps: the companion must not wait in silence
+    mav_port, zenoh_port = free_port(), free_tcp_port()
+    status_file = tmp_path / "status.json"
+    fcu = Fcu(mav_port)
+    with open_session("peer", listen=[f"tcp/127.0.0.1:{zenoh_port}"]) as session:
+        camera = Camera(session, case1, (0.05, 0.0, 0.6), lambda: max(0, fcu.t_us - 1_000_000))
+        camera.start()
+        args = [sys.executable, "-m", "companion.daemon", "--mavlink", f"udpout:127.0.0.1:{mav_port}",
+                "--zenoh-connect", f"tcp/127.0.0.1:{zenoh_port}", "--status-file", str(status_file)]
+        status = {}
+        with running(args) as proc:
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                fcu.step()
+                if fcu.t_us % 250_000 == 0 and status_file.exists():
+                    status = json.loads(status_file.read_text())
+                    if fcu.t_us > 4_000_000 and isinstance(status.get("frame_age_ms"), float):
+                        break
+        camera.stop.set()
+        camera.join()
+    fcu.link.close()
+    log = proc.output()
+    assert log.count("event=frame_from_the_past") == 1, log[-3000:]
+    assert "ms behind the FC's clock on arrival" in log
+    assert status["state"] == "WAIT_FEATURES" and 950 <= status["frame_age_ms"] <= 1100, status
+    assert fcu.setpoints() == []  # it never took the stale view for a fresh one

@@ -264,6 +264,26 @@ def test_lockstep_waits_for_an_announced_frame_that_never_comes_once_not_at_ever
     assert len(link.setpoints) == 34 and companion.once.counts["frame_wait_timeout"] == 1
 
 
+def test_frames_stamped_1_s_behind_the_fcus_clock_keep_it_waiting_and_say_so_with_the_offset(config, goal_points):
+    # a camera on another clock: each frame is 1 s old on arrival, so never fresh; the step must say
+    # why it waits (with the offset), and its age is the one the state machine judges by
+    step = ControlStep(config)
+    step.on_heartbeat(0.0, None, None)
+    problems = set()
+    for t in range(1_000_000, 3_000_000, 1000):
+        result = step.step(_imu(t), LEVEL, PointMeasurement(goal_points, (t - 1_000_000) * 1000), False, 1 + t // 33_000)
+        problems.add(result.problem)
+    assert step.state is State.WAIT_FEATURES
+    (key, reason), = problems - {None}
+    assert key == "frame_from_the_past" and "1000 ms behind the FC's clock" in reason
+    assert step.feature_age_s == pytest.approx(1.0, abs=0.034)  # one image period at most on top
+
+
+def test_frames_on_time_raise_no_clock_problem(config, goal_points):
+    _, results = _streaming(config, goal_points)
+    assert {r.problem for r in results if r.problem and r.problem[0].startswith("frame_from")} == set()
+
+
 def test_a_frame_stamped_ahead_of_the_fcus_clock_is_refused_not_fresh_for_good(config, goal_points):
     # its age (IMU time - stamp) would be negative: it would count as fresh whatever happened after
     step, _ = _streaming(config, goal_points, 300_000)
