@@ -19,11 +19,11 @@ flat within +-5 MB after the first minute). ``ibvs-sitl cases`` lists the
 shipped cases; ``ibvs-sitl init DIR`` copies every shipped config into DIR to
 edit.
 
-Exit codes: 0 the run finished (converged or not: see the summary), 1 a child
-process failed (its exit code and last log lines are printed), 2 bad
+Exit codes: 0 the run finished (converged or not: see the summary; with
+``--fail-unconverged`` only if it converged), 1 a child process failed (its exit code and last log lines are printed), 2 bad
 arguments or case file, 3 the run finished but its folder could not be written whole (a full or
-read-only disk: the summary is printed, the missing files named), 130 interrupted by Ctrl-C or
-SIGTERM (every child is ended).
+read-only disk: the summary is printed, the missing files named), 4 the run finished and did not
+converge, with ``--fail-unconverged`` (for CI), 130 interrupted by Ctrl-C or SIGTERM (every child is ended).
 """
 
 from __future__ import annotations
@@ -118,6 +118,8 @@ def _parser() -> argparse.ArgumentParser:
                           "for its setpoint, instead of pacing by the wall clock until answers resume")
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
+    run.add_argument("--fail-unconverged", action="store_true",
+                     help="exit 4 if the run did not converge (default: exit 0 whatever the summary says)")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
     run.add_argument("--flight-stack", choices=["px4", "ardupilot"], default="px4",
                      help="the flight stack the plant plays (ardupilot: ArduCopter's modes, GUIDED_NOGPS, streams on request)")
@@ -319,6 +321,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(format_table(summary))
         print(f"\nwrote {folder}/")
+    if args.fail_unconverged and not summary["converged"]:
+        print(f"ibvs-sitl: {summary['case']} did not converge (final error {summary['final_position_error_m']:.3f} m); "
+              "exit 4 (--fail-unconverged)", file=sys.stderr)
+        return 4
     return 0
 
 

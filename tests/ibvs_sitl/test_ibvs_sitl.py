@@ -68,6 +68,12 @@ def test_in_process_run_and_table_output(tmp_path):
     assert "converged" in proc.stdout and "output_mode             in-process" in proc.stdout
 
 
+def test_fail_unconverged_exits_4_for_a_run_too_short_to_converge_and_0_without_it(tmp_path):
+    short = _run(tmp_path, "--in-process", "--duration", "2", "--no-progress", "--fail-unconverged")
+    assert short.returncode == 4 and "did not converge" in short.stderr, short.stderr
+    assert _run(tmp_path, "--in-process", "--duration", "2", "--no-progress").returncode == 0
+
+
 def test_two_runs_in_parallel_do_not_collide(tmp_path):
     procs = [subprocess.Popen([*CMD, "run", "--json", "--duration", "2", "--out", str(tmp_path / str(i))],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
