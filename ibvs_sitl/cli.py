@@ -243,13 +243,19 @@ def main(argv: list[str] | None = None) -> int:
             check_url(url)
         except ValueError as exc:
             parser.error(f"--gcs: {exc}")
-    if getattr(args, "ardupilot_bin", None) and (args.flight_stack != "ardupilot" or not Path(args.ardupilot_bin).is_file()):
-        parser.error("--ardupilot-bin needs --flight-stack ardupilot and an existing ArduCopter SITL binary")
+    if getattr(args, "ardupilot_bin", None):
+        if args.flight_stack != "ardupilot":
+            parser.error("--ardupilot-bin needs --flight-stack ardupilot")
+        if not Path(args.ardupilot_bin).is_file():
+            parser.error(f"--ardupilot-bin {args.ardupilot_bin}: no such file (an ArduCopter SITL binary, build/sitl/bin/arducopter)")
     if getattr(args, "px4_build", None):
         from ibvs_sitl.px4_sitl import px4_binary
 
-        if args.flight_stack != "px4" or px4_binary(Path(args.px4_build)) is None:
-            parser.error("--px4-build needs --flight-stack px4 and a PX4 SITL build folder (with bin/px4 and etc/)")
+        if args.flight_stack != "px4":
+            parser.error("--px4-build flies a real PX4: not with --flight-stack ardupilot")
+        if px4_binary(Path(args.px4_build)) is None:
+            parser.error(f"--px4-build {args.px4_build}: not a PX4 SITL build folder (no bin/px4 and etc/ in it; "
+                         "build/px4_sitl_default after 'make px4_sitl_default', docs/px4.md)")
         if not args.host_network:
             _into_private_network(sys.argv[1:] if argv is None else argv)
     # Ctrl-C and SIGTERM both end every child and exit 130, even when started with SIGINT ignored
