@@ -6,6 +6,12 @@ sub-pixel centroid: the brightness-above-local-background weighted mean over
 the component grown by ``grow_px`` pixels, the background being the median of
 that window's border. Pixel centres are at integer coordinates; results are
 (u, v) pixels, sorted by u for a stable order (the moments need none).
+
+Clutter (a white line, a specular spot, an extra disc) is dropped when a frame shows more bright
+blobs than landmarks: the tracker keeps the blob nearest to each of the last frame's landmarks
+(within its window margin), and without a track the blobs that look like the landmark discs
+(compact) if exactly that many do. One disc too many without a track is rejected, not guessed; a
+frame with exactly the landmark count is never filtered.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-__all__ = ["DetectionConfig", "BlobDetector", "BlobTracker"]
+__all__ = ["DetectionConfig", "BlobDetector", "BlobTracker", "disc_like"]
 
 
 @dataclass(frozen=True)
@@ -35,11 +41,13 @@ class BlobDetector:
         """Centroids (M, 2) in px of the bright blobs of a mono8 image (H, W)."""
         return self.detect_boxes(image)[0]
 
-    def detect_boxes(self, image: np.ndarray, window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
-        """Centroids (M, 2) px, their refinement boxes (M, 4: x0, y0, x1, y1 px, exclusive ends) and
-        whether any box reaches the edge of ``window`` (x0, y0, x1, y1 px; None: the whole image)
-        inside the image, where the whole-image result could differ. Inside a window the result is
-        the whole image's for every blob whose box stays clear of the window's edge."""
+    def detect_boxes(self, image: np.ndarray, window: tuple[int, int, int, int] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Centroids (M, 2) px, their refinement boxes (M, 4: x0, y0, x1, y1 px, exclusive ends),
+        their components' shapes (M, 3: area, width, height, px) and whether any box reaches the
+        edge of ``window`` (x0, y0, x1, y1 px; None: the whole image) inside the image, where the
+        whole-image result could differ. Inside a window the result is the whole image's for every
+        blob whose box stays clear of the window's edge."""
         if image.ndim != 2 or image.dtype != np.uint8:
             raise ValueError(f"expected a mono8 image (H, W) uint8, got {image.shape} {image.dtype}")
         full_h, full_w = image.shape
@@ -50,7 +58,7 @@ class BlobDetector:
         h, w = image.shape
         g = self.grow_px
         kernel = np.ones((2 * g + 1, 2 * g + 1), np.uint8)
-        out, boxes, at_edge = [], [], False
+        out, boxes, shapes, at_edge = [], [], [], False
         for label in range(1, count):
             x, y, bw, bh, area = stats[label]
             if not self.min_area_px <= area <= self.max_area_px:
@@ -69,9 +77,19 @@ class BlobDetector:
             vs, us = np.mgrid[y0:y1, x0:x1]
             out.append(((weights * us).sum() / total + wx0, (weights * vs).sum() / total + wy0))
             boxes.append((x0 + wx0, y0 + wy0, x1 + wx0, y1 + wy0))
+            shapes.append((area, bw, bh))
         pts = np.array(out, dtype=float).reshape(-1, 2)
         order = np.argsort(pts[:, 0])
-        return pts[order], np.array(boxes, dtype=int).reshape(-1, 4)[order], at_edge
+        return (pts[order], np.array(boxes, dtype=int).reshape(-1, 4)[order],
+                np.array(shapes, dtype=float).reshape(-1, 3)[order], at_edge)
+
+
+def disc_like(shapes: np.ndarray) -> np.ndarray:
+    """Which components (shapes (M, 3): area, width, height, px) could be a landmark disc seen at
+    any tilt: not elongated (aspect <= 2.5) and filling their box as a disc or an ellipse does
+    (area / box >= 0.5; pi/4 for a disc). Lines, L-shapes and rings are not."""
+    area, w, h = shapes[:, 0], shapes[:, 1], shapes[:, 2]
+    return (np.maximum(w, h) <= 2.5 * np.minimum(w, h)) & (area >= 0.5 * w * h)
 
 
 class BlobTracker:
@@ -81,26 +99,65 @@ class BlobTracker:
     The window is the last blobs' boxes grown by ``margin`` (px; at least ``min_margin_px``, or
     ``margin_share`` of the boxes' span, for the motion between frames). A window result is the
     whole-image result for the same blobs (same pixels, same refinement windows; equal to float
-    rounding, ~1e-13 px), so tracking
-    changes the cost, not the centroids; clutter outside the window is not seen."""
+    rounding, ~1e-13 px), so tracking changes the cost, not the centroids; clutter outside the
+    window is not seen. More blobs than landmarks: see :meth:`_pick` (``clutter_dropped`` counts
+    the frames it kept ``count`` of them; ``last_note`` says how the last frame's were chosen)."""
 
     def __init__(self, detector: BlobDetector, count: int, min_margin_px: int = 16, margin_share: float = 0.25):
         self.detector, self.count = detector, count
         self.min_margin_px, self.margin_share = min_margin_px, margin_share
         self.window: tuple[int, int, int, int] | None = None
+        self.last: np.ndarray | None = None  # the last frame's landmark centroids (count, 2) px
         self.fallbacks = 0
+        self.clutter_dropped = 0
+        self.last_note = ""
 
     def detect(self, image: np.ndarray) -> np.ndarray:
-        """Centroids (M, 2) px, as :meth:`BlobDetector.detect`."""
+        """Centroids (M, 2) px, as :meth:`BlobDetector.detect` (``count`` of them when the frame's
+        extra blobs could be told from the landmarks)."""
+        self.last_note = ""
         if self.window is not None:
-            pts, boxes, at_edge = self.detector.detect_boxes(image, self.window)
-            if len(pts) == self.count and not at_edge:
-                self.window = self._window_around(boxes, image.shape)
-                return pts
+            pts, boxes, shapes, at_edge = self.detector.detect_boxes(image, self.window)
+            if not at_edge and len(pts) >= self.count:
+                picked = self._pick(pts, shapes)
+                if picked is not None:
+                    return self._keep(pts, boxes, picked, image.shape)
             self.fallbacks += 1
-        pts, boxes, _ = self.detector.detect_boxes(image)
-        self.window = self._window_around(boxes, image.shape) if len(pts) == self.count else None
-        return pts
+        pts, boxes, shapes, _ = self.detector.detect_boxes(image)
+        picked = self._pick(pts, shapes) if len(pts) >= self.count else None
+        if picked is None:
+            self.window = self.last = None
+            return pts
+        return self._keep(pts, boxes, picked, image.shape)
+
+    def _pick(self, pts: np.ndarray, shapes: np.ndarray) -> np.ndarray | None:
+        """Indices of the ``count`` landmarks among ``pts`` (all of them if there are ``count``):
+        with a track, the blob nearest to each last landmark, each within the margin and none
+        taken twice; else the disc-like blobs (:func:`disc_like`) if there are exactly ``count``.
+        None: cannot tell (``last_note`` says why), and the frame is rejected rather than guessed."""
+        if len(pts) == self.count:
+            return np.arange(self.count)
+        if self.last is not None:
+            gate = max(self.min_margin_px, self.margin_share * float(np.ptp(self.last, axis=0).max()))
+            dist = np.linalg.norm(self.last[:, None, :] - pts[None, :, :], axis=2)
+            nearest = dist.argmin(axis=1)
+            if len(set(nearest.tolist())) == self.count and dist[np.arange(self.count), nearest].max() <= gate:
+                self.last_note = f"kept the {self.count} blobs nearest the tracked landmarks, dropped {len(pts) - self.count}"
+                return np.sort(nearest)
+        discs = np.flatnonzero(disc_like(shapes))
+        if len(discs) != self.count:  # more discs than landmarks: which are the landmarks is a guess
+            self.last_note = (f"{len(discs)} of them disc-like and no track to tell the landmarks by" if self.last is None
+                              else f"{len(discs)} of them disc-like and none within the track's gate")
+            return None
+        self.last_note = f"kept the {self.count} disc-like blobs, dropped {len(pts) - self.count} others (lines, odd shapes)"
+        return discs
+
+    def _keep(self, pts: np.ndarray, boxes: np.ndarray, picked: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        if len(pts) > self.count:
+            self.clutter_dropped += 1
+        self.last = pts[picked]
+        self.window = self._window_around(boxes[picked], shape)
+        return self.last
 
     def _window_around(self, boxes: np.ndarray, shape: tuple[int, int]) -> tuple[int, int, int, int]:
         x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()

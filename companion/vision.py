@@ -1,8 +1,9 @@
 """From a camera frame to the landmark points the controller uses: detect, count, undistort.
 
 Pure apart from OpenCV calls on arrays. A frame is *rejected* (with a reason)
-when it shows a landmark count other than the configured one or non-finite
-points; nothing from it reaches the controller. The moments, features and
+when it shows fewer landmarks than configured, more that clutter rejection
+(:mod:`companion.detection`) cannot tell apart, or non-finite points; nothing
+from it reaches the controller. The moments, features and
 Jacobian of the points are computed once per frame by the control step
 (:mod:`companion.control_step`), of the real or of the gravity-aligned camera.
 """
@@ -70,7 +71,8 @@ class FeatureExtractor:
         pixels = self.tracker.detect(image)
         if len(pixels) != self.point_count:
             kind = "missing" if len(pixels) < self.point_count else "extra"
-            return Rejected(f"{kind} landmark: {len(pixels)} blobs, expected {self.point_count}", stamp_ns)
+            why = f" ({self.tracker.last_note})" if self.tracker.last_note else ""
+            return Rejected(f"{kind} landmark: {len(pixels)} blobs, expected {self.point_count}{why}", stamp_ns)
         points = self.intrinsics.normalize(pixels)
         if not np.all(np.isfinite(points)):
             return Rejected("non-finite points", stamp_ns)

@@ -61,6 +61,42 @@ def test_frames_with_a_missing_or_an_extra_blob_are_rejected(case1, extractor):
     assert isinstance(extractor.measure(blank, 0), Rejected)
 
 
+def test_a_bright_disc_entering_the_tracked_view_in_flight_leaves_the_landmark_points_as_they_were(case1, extractor):
+    # before clutter rejection, every frame with the fifth disc in the tracking window (or the whole
+    # image) was "extra landmark": the features went stale and the vehicle landed; now the tracker
+    # keeps the blob nearest to each landmark it followed
+    landmarks = case1.landmarks.array
+    plain = Renderer(case1.camera, landmarks)
+    span = np.ptp(landmarks[:, :2], axis=0).max()
+    cluttered = Renderer(case1.camera, np.vstack([landmarks, [[landmarks[:, 0].max() + 0.3 * span, 0.0, 0.0]]]))
+    intr = extractor.intrinsics
+    for k in range(30):  # a descent towards the goal; the fifth disc is in the window from the first frame on
+        pose = (np.array([0.05 * (1 - k / 29), -0.03, 1.6 - 0.03 * k]), quat_from_euler(0.0, 0.0, 0.1))
+        renderer = plain if k == 0 else cluttered  # the track is taken on a clean first frame
+        result = extractor.measure(renderer.render(*pose), k)
+        assert isinstance(result, PointMeasurement), result
+        expected = intr.normalize(BlobDetector().detect(plain.render(*pose)))
+        np.testing.assert_allclose(result.points, expected, atol=1e-9)
+        if k > 0:
+            assert len(BlobDetector().detect(cluttered.render(*pose))) == 5  # the distractor is in view
+    assert extractor.tracker.clutter_dropped == 29
+
+
+def test_without_a_track_a_white_line_is_dropped_but_an_extra_disc_is_not_guessed(case1, extractor):
+    import cv2
+
+    pose = (np.array([0.02, -0.01, 1.0]), quat_from_euler(0, 0, 0.2))
+    image = Renderer(case1.camera, case1.landmarks.array).render(*pose)
+    lined = cv2.line(image.copy(), (10, 200), (300, 215), 255, 3)  # a painted line across the field
+    result = extractor.measure(lined, 1)
+    assert isinstance(result, PointMeasurement)
+    np.testing.assert_allclose(result.points, extractor.measure(image, 2).points, atol=1e-9)
+    fresh = FeatureExtractor(extractor.intrinsics, BlobDetector(), 4)  # no track: one disc too many
+    extra = Renderer(case1.camera, np.vstack([case1.landmarks.array, [[0.3, -0.25, 0.0]]])).render(*pose)
+    rejected = fresh.measure(extra, 3)
+    assert isinstance(rejected, Rejected) and "5 of them disc-like and no track" in rejected.reason, rejected
+
+
 def test_undistortion_inverts_the_plumb_bob_model():
     import cv2
 
