@@ -10,7 +10,7 @@ that window's border. Pixel centres are at integer coordinates; results are
 Clutter (a white line, a specular spot, an extra disc) is dropped when a frame shows more bright
 blobs than landmarks: the tracker keeps the blob nearest to each of the last frame's landmarks
 (within its window margin), and without a track the blobs that look like the landmark discs
-(compact) if exactly that many do. One disc too many without a track is rejected, not guessed; a
+(compact, of one size) if exactly that many do. One disc too many without a track is rejected, not guessed; a
 frame with exactly the landmark count is never filtered.
 """
 
@@ -92,6 +92,13 @@ def disc_like(shapes: np.ndarray) -> np.ndarray:
     return (np.maximum(w, h) <= 2.5 * np.minimum(w, h)) & (area >= 0.5 * w * h)
 
 
+_SAME_SIZE = 2.0
+"""Blob areas within this factor of their median are of one size (the landmarks: one disc size;
+at a tilt and a spread of depths their areas differ by less)."""
+_OTHER_SIZE = 3.0
+"""A disc-like blob this far (factor) from the landmarks' area is told from them by its size."""
+
+
 class BlobTracker:
     """:class:`BlobDetector` in a window around the landmarks of the last frame, the whole image
     when that fails (the first frame, a wrong count, a blob at the window's edge).
@@ -133,8 +140,10 @@ class BlobTracker:
     def _pick(self, pts: np.ndarray, shapes: np.ndarray) -> np.ndarray | None:
         """Indices of the ``count`` landmarks among ``pts`` (all of them if there are ``count``):
         with a track, the blob nearest to each last landmark, each within the margin and none
-        taken twice; else the disc-like blobs (:func:`disc_like`) if there are exactly ``count``.
-        None: cannot tell (``last_note`` says why), and the frame is rejected rather than guessed."""
+        taken twice; else the disc-like blobs (:func:`disc_like`) if there are exactly ``count``
+        of them, or exactly ``count`` of one size (areas within 2x of their median) with every other
+        one more than 3x off it (a specular spot, a plate). None: cannot tell (``last_note`` says
+        why), and the frame is rejected rather than guessed."""
         if len(pts) == self.count:
             return np.arange(self.count)
         if self.last is not None:
@@ -145,11 +154,16 @@ class BlobTracker:
                 self.last_note = f"kept the {self.count} blobs nearest the tracked landmarks, dropped {len(pts) - self.count}"
                 return np.sort(nearest)
         discs = np.flatnonzero(disc_like(shapes))
-        if len(discs) != self.count:  # more discs than landmarks: which are the landmarks is a guess
-            self.last_note = (f"{len(discs)} of them disc-like and no track to tell the landmarks by" if self.last is None
-                              else f"{len(discs)} of them disc-like and none within the track's gate")
+        if len(discs) > self.count:  # the landmarks are one size: a spot or a plate is not
+            ratio = np.abs(np.log(shapes[discs, 0] / np.median(shapes[discs, 0])))
+            same, other = discs[ratio <= np.log(_SAME_SIZE)], discs[ratio > np.log(_SAME_SIZE)]
+            if len(same) == self.count and np.all(np.abs(np.log(shapes[other, 0] / np.median(shapes[same, 0]))) > np.log(_OTHER_SIZE)):
+                discs = same
+        if len(discs) != self.count:  # more discs of the landmarks' size than landmarks: a guess
+            self.last_note = (f"{len(discs)} of them disc-like of one size and no track to tell the landmarks by"
+                              if self.last is None else f"{len(discs)} of them disc-like and none within the track's gate")
             return None
-        self.last_note = f"kept the {self.count} disc-like blobs, dropped {len(pts) - self.count} others (lines, odd shapes)"
+        self.last_note = f"kept the {self.count} disc-like blobs of one size, dropped {len(pts) - self.count} others"
         return discs
 
     def _keep(self, pts: np.ndarray, boxes: np.ndarray, picked: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

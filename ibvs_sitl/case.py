@@ -2,7 +2,8 @@
 
 A case file has the tables ``[case]``, ``[start]``, ``[goal]``, ``[vehicle]``,
 ``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, ``[controller]``,
-``[level]`` (the level mode, off by default) and ``[timing]``; every key is checked (unknown keys are errors) and every unit is
+``[level]`` (the level mode, off by default), ``[timing]``, and optionally ``[wind]`` and
+``[clutter]`` (bright ground markings that are not landmarks, for the camera); every key is checked (unknown keys are errors) and every unit is
 in its name. Poses are world frame (x, y level, z up, m) with yaw in rad.
 
 A case may start from another one: ``[case] base = "case1.toml"`` (a path
@@ -27,7 +28,7 @@ from ibvs_common.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
-from sitl_plant.world import Landmarks, Pose, Rotors, Sensing, World
+from sitl_plant.world import Clutter, Landmarks, Pose, Rotors, Sensing, World
 
 __all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "with_output",
            "RATES_CONTROL_RATE_HZ"]
@@ -37,7 +38,8 @@ RATES_CONTROL_RATE_HZ = 250.0
 
 _PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 MAX_DURATION_S = 3600.0
-_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "controller", "level", "timing")
+_SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "clutter", "controller",
+             "level", "timing")
 
 
 @dataclass(frozen=True)
@@ -134,13 +136,15 @@ class Case:
     timing: Timing
     level: LevelSettings = field(default_factory=LevelSettings)
     wind: WindSettings = field(default_factory=WindSettings)
+    clutter: Clutter = field(default_factory=Clutter)
     source: str = field(default="", compare=False)
 
     @property
     def world(self) -> World:
-        """The plant's side of the case: vehicle, rotors, camera, sensing, landmarks, start pose, wind."""
+        """The plant's side of the case: vehicle, rotors, camera, sensing, landmarks, start pose, wind,
+        ground clutter."""
         return World(vehicle=self.vehicle, rotors=self.rotors, camera=self.camera, sensing=self.sensing,
-                     landmarks=self.landmarks, start=self.start, wind=self.wind)
+                     landmarks=self.landmarks, start=self.start, wind=self.wind, clutter=self.clutter)
 
     @property
     def controller_mode(self) -> str:
@@ -176,6 +180,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         timing=build(Timing, data.get("timing"), "timing"),
         level=build(LevelSettings, data.get("level"), "level"),
         wind=world.wind,
+        clutter=world.clutter,
         source=source,
     )
     _check_view(case, source)

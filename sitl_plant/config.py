@@ -30,7 +30,7 @@ from sitl_plant.personality import personality_of
 from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
-from sitl_plant.world import WORLD_TABLES, Landmarks, Pose, Rotors, Scenario, Sensing, World
+from sitl_plant.world import WORLD_TABLES, Clutter, Landmarks, Pose, Rotors, Scenario, Sensing, World
 
 __all__ = ["Telemetry", "GcsTelemetry", "GpsSettings", "Clock", "FrameOutput", "Ground", "ZenohSettings", "MavlinkSettings", "PlantConfig", "load_plant_config", "with_world", "with_autopilot_rules"]
 
@@ -202,6 +202,7 @@ class PlantConfig:
     start: Pose | None = None
     scenario: Scenario = field(default_factory=Scenario)
     wind: WindSettings = field(default_factory=WindSettings)
+    clutter: Clutter = field(default_factory=Clutter)
 
     @property
     def seed(self) -> int:
@@ -249,5 +250,6 @@ def with_world(config: PlantConfig, world: World, scenario: Scenario) -> PlantCo
     flight controller's mass and gravity follow the vehicle's."""
     fc = dataclasses.replace(config.flight_controller, mass_kg=world.vehicle.mass_kg, gravity_m_s2=world.vehicle.gravity_m_s2)
     return dataclasses.replace(config, vehicle=world.vehicle, rotors=world.rotors, camera=world.camera, sensing=world.sensing,
-                               landmarks=world.landmarks, start=world.start, wind=world.wind, scenario=scenario,
+                               landmarks=world.landmarks, start=world.start, wind=world.wind, clutter=world.clutter,
+                               scenario=scenario,
                                flight_controller=fc)

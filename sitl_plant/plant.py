@@ -120,7 +120,7 @@ class Plant:
     def renderer(self) -> Renderer:
         """The camera's renderer (its ground texture takes ~0.1 s to make, so only when first needed)."""
         if self._renderer is None:
-            self._renderer = Renderer(self.config.camera, self.config.landmarks.array, self._render_settings)
+            self._renderer = Renderer(self.config.camera, self.config.landmarks.array, self._render_settings, self.config.clutter)
         return self._renderer
 
     def frame_due(self) -> bool:

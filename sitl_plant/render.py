@@ -22,6 +22,7 @@ import numpy as np
 
 from ibvs_common.frames import quat_to_matrix
 from sitl_plant.camera import PinholeCamera
+from sitl_plant.world import Clutter
 
 __all__ = ["RenderSettings", "Renderer"]
 
@@ -56,11 +57,13 @@ class RenderSettings:
 class Renderer:
     """Renders frames of ``landmarks_world_m`` (N, 3) seen by ``camera``."""
 
-    def __init__(self, camera: PinholeCamera, landmarks_world_m: np.ndarray, settings: RenderSettings = RenderSettings()):
+    def __init__(self, camera: PinholeCamera, landmarks_world_m: np.ndarray, settings: RenderSettings = RenderSettings(),
+                 clutter: Clutter = Clutter()):
         self.camera = camera
         self.landmarks = np.asarray(landmarks_world_m, dtype=float)
         self.settings = settings
         self.texture = self._make_texture()
+        self._paint(clutter)
         half = settings.ground_half_extent_m
         ppm = settings.texture_px_per_m
         # world (X, Y, 1) from texture (u, v, 1): u grows with X, v grows with -Y
@@ -78,6 +81,20 @@ class Renderer:
         noise = cv2.GaussianBlur(noise, (0, 0), 6)
         noise = (noise - noise.min()) / max(float(noise.max() - noise.min()), 1e-6)
         return (s.ground_grey_min + noise * (s.ground_grey_max - s.ground_grey_min)).astype(np.uint8)
+
+    def _paint(self, clutter: Clutter) -> None:
+        """Draw the clutter into the ground texture at the landmarks' grey: world-fixed, seen in
+        perspective like the ground (anti-aliased; a texture pixel is 1 / texture_px_per_m m)."""
+        s = self.settings
+        ppm, half, shift = s.texture_px_per_m, s.ground_half_extent_m, 4
+
+        def px(x: float, y: float) -> tuple[int, int]:  # world (m) -> texture px, fixed point
+            return int(round((x + half) * ppm * (1 << shift))), int(round((half - y) * ppm * (1 << shift)))
+
+        for x, y, radius in clutter.discs_m:
+            cv2.circle(self.texture, px(x, y), int(round(radius * ppm * (1 << shift))), s.landmark_grey, -1, cv2.LINE_AA, shift)
+        for x0, y0, x1, y1, width in clutter.lines_m:
+            cv2.line(self.texture, px(x0, y0), px(x1, y1), s.landmark_grey, max(1, int(round(width * ppm))), cv2.LINE_AA, shift)
 
     def _camera_from_world(self, position_m: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(R, t) with p_cam = R p_world + t."""

@@ -19,7 +19,7 @@ from sitl_plant.camera import PinholeCamera
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
 
-__all__ = ["Pose", "Rotors", "Sensing", "Landmarks", "Scenario", "World", "WORLD_TABLES"]
+__all__ = ["Pose", "Rotors", "Sensing", "Landmarks", "Clutter", "Scenario", "World", "WORLD_TABLES"]
 
 
 MAX_RANGE_M = 10_000.0
@@ -109,6 +109,26 @@ class Landmarks:
 
 
 @dataclass(frozen=True)
+class Clutter:
+    """Bright ground markings that are not landmarks, drawn at the landmarks' grey (world m, on
+    z = 0): discs ``(x, y, radius)`` and painted lines ``(x0, y0, x1, y1, width)``. None by default."""
+
+    discs_m: tuple[tuple[float, float, float], ...] = ()
+    lines_m: tuple[tuple[float, float, float, float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        if len(self.discs_m) + len(self.lines_m) > MAX_LANDMARKS:
+            raise ValueError(f"at most {MAX_LANDMARKS} clutter items")
+        if any(len(d) != 3 for d in self.discs_m) or any(len(ln) != 5 for ln in self.lines_m):
+            raise ValueError("discs_m items are [x, y, radius], lines_m items [x0, y0, x1, y1, width] (m)")
+        values = [v for item in (*self.discs_m, *self.lines_m) for v in item]
+        if not all(math.isfinite(v) and abs(v) <= MAX_RANGE_M for v in values):
+            raise ValueError(f"clutter coordinates must be finite, within +-{MAX_RANGE_M:g} m")
+        if not all(0 < d[2] <= 10.0 for d in self.discs_m) or not all(0 < ln[4] <= 10.0 for ln in self.lines_m):
+            raise ValueError("clutter radius and width in (0, 10] m")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Name of the run's world (a case name) and the seed of every noise source."""
 
@@ -130,6 +150,7 @@ class World:
     landmarks: Landmarks = field(default_factory=lambda: Landmarks(_DEFAULT_LANDMARKS))
     start: Pose | None = None
     wind: WindSettings = field(default_factory=WindSettings)
+    clutter: Clutter = field(default_factory=Clutter)
 
     @classmethod
     def from_case(cls, data: dict) -> World:
@@ -145,4 +166,4 @@ class World:
 
 
 WORLD_TABLES = {"vehicle": RigidBodyParams, "rotors": Rotors, "camera": PinholeCamera, "sensing": Sensing,
-                "landmarks": Landmarks, "start": Pose, "wind": WindSettings}
+                "landmarks": Landmarks, "start": Pose, "wind": WindSettings, "clutter": Clutter}

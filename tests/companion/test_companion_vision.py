@@ -94,7 +94,13 @@ def test_without_a_track_a_white_line_is_dropped_but_an_extra_disc_is_not_guesse
     fresh = FeatureExtractor(extractor.intrinsics, BlobDetector(), 4)  # no track: one disc too many
     extra = Renderer(case1.camera, np.vstack([case1.landmarks.array, [[0.3, -0.25, 0.0]]])).render(*pose)
     rejected = fresh.measure(extra, 3)
-    assert isinstance(rejected, Rejected) and "5 of them disc-like and no track" in rejected.reason, rejected
+    assert isinstance(rejected, Rejected) and "5 of them disc-like of one size and no track" in rejected.reason, rejected
+    # a specular spot (a tenth of a landmark's area) and a plate (25x) are told from them by size
+    spotted = cv2.circle(image.copy(), (40, 40), 2, 255, -1)
+    plated = cv2.circle(spotted, (270, 200), 30, 255, -1)
+    kept = FeatureExtractor(extractor.intrinsics, BlobDetector(), 4).measure(plated, 4)
+    assert isinstance(kept, PointMeasurement), kept
+    np.testing.assert_allclose(kept.points, extractor.measure(image, 5).points, atol=1e-9)
 
 
 def test_undistortion_inverts_the_plumb_bob_model():

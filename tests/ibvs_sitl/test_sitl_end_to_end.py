@@ -86,3 +86,21 @@ def test_case1_at_250_hz_setpoints_converges_with_lockstep_exchanges_at_that_rat
     assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
     assert summary["final_yaw_error_rad"] <= 0.02
     assert 4500 <= summary["setpoints_received"] <= 5500  # 250 Hz for 20 s, not 1 kHz
+
+
+def test_case1_over_a_cluttered_field_uses_every_frame_and_converges(tmp_path):
+    # every frame of this case shows 6-7 bright blobs for 4 landmarks (docs/reliability.md): before
+    # clutter rejection each was "extra landmark" and the run never got its first features
+    import json
+    import subprocess
+    import sys
+
+    from tests.conftest import CASES
+
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(CASES / "case1-clutter.toml"), "--json",
+                           "--duration", "16", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
+    assert summary["frames_used"] == summary["frames_published"] and summary["failsafe_events"] == [], summary
+    assert "frame_rejected" not in (next(tmp_path.glob("case1-clutter-*")) / "companion.log").read_text()
