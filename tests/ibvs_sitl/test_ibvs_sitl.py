@@ -168,12 +168,8 @@ def test_realtime_clock_runs_at_wall_speed(tmp_path):
     assert 0.8 <= summary["real_time_factor"] <= 1.1 and summary["frames_used"] > 0
 
 
-def test_flight_stack_flags_say_which_part_is_wrong(tmp_path):
-    empty = tmp_path / "not-a-build"
-    empty.mkdir()
-    wrong_folder = _run(tmp_path, "--flight-stack", "px4", "--px4-build", str(empty))
-    assert wrong_folder.returncode == 2 and "not a PX4 SITL build folder" in wrong_folder.stderr, wrong_folder.stderr
-    other_stack = _run(tmp_path, "--flight-stack", "ardupilot", "--px4-build", str(empty))
-    assert other_stack.returncode == 2 and "not with --flight-stack ardupilot" in other_stack.stderr
+def test_an_ardupilot_binary_that_is_not_there_is_named(tmp_path):
     missing = _run(tmp_path, "--flight-stack", "ardupilot", "--ardupilot-bin", str(tmp_path / "arducopter"))
     assert missing.returncode == 2 and "no such file" in missing.stderr, missing.stderr
+    other_stack = _run(tmp_path, "--ardupilot-bin", str(tmp_path / "arducopter"))
+    assert other_stack.returncode == 2 and "--ardupilot-bin needs --flight-stack ardupilot" in other_stack.stderr

@@ -92,10 +92,10 @@ def test_the_airframe_gives_px4_the_rate_gains_docs_px4_md_states():
 def test_the_cli_refuses_a_folder_that_is_no_px4_build(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--px4-build", str(tmp_path)],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "--px4-build needs" in proc.stderr
+    assert proc.returncode == 2 and "not a PX4 SITL build folder (no bin/px4 and etc/ in it" in proc.stderr
     proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot",
                            "--px4-build", str(_fake_build(tmp_path))], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "--px4-build needs" in proc.stderr
+    assert proc.returncode == 2 and "--px4-build flies a real PX4: not with --flight-stack ardupilot" in proc.stderr
 
 
 def test_the_run_can_go_into_a_private_network_namespace(monkeypatch):
