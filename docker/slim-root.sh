@@ -8,7 +8,8 @@ set -eu
 root="$1"
 venv=/opt/ibvs
 site="$(echo $venv/lib/python3*/site-packages)"
-python="$(readlink -f /usr/bin/python3)"
+home="$(sed -n 's/^home *= *//p' $venv/pyvenv.cfg)"  # the venv's python3 links there: /usr/bin (Debian), /usr/local/bin (python:*)
+python="$(readlink -f "$home/python3")"
 stdlib="$(dirname "$(python3 -c 'import os; print(os.__file__)')")"
 
 # the venv: the daemon and ibvs-camera only
@@ -28,8 +29,9 @@ for dir in lib lib64 bin sbin; do  # merged /usr: the same links as the base
     if [ -L /$dir ]; then mkdir -p "$root/$(readlink /$dir)" && ln -s "$(readlink /$dir)" "$root"/$dir; fi
 done
 cp -a $venv "$root"/opt/
+mkdir -p "$root$home" "$root$(dirname "$python")"
 cp -L "$python" "$root$python"
-ln -sf "$(basename "$python")" "$root"/usr/bin/python3
+if [ "$home/python3" != "$python" ]; then ln -sf "$python" "$root$home/python3"; fi
 tar -C / -c --exclude=ensurepip --exclude=idlelib --exclude=lib2to3 --exclude=pydoc_data --exclude=tkinter \
     --exclude=turtledemo --exclude=test --exclude=distutils "${stdlib#/}" | tar -C "$root" -x
 # every shared library that the interpreter and the extension modules need, and the loader
