@@ -21,7 +21,7 @@ from companion.controller import VirtualSpringGains
 from companion.detection import DetectionConfig
 from companion.gravity import GravityConfig
 from ibvs_common.camera_stream import CameraStream, check_stream_settings
-from ibvs_common.intrinsics import CameraIntrinsics
+from ibvs_common.intrinsics import CameraIntrinsics, check_distortion
 from ibvs_common.process import flag_overrides
 from companion.level import LevelSettings
 from ibvs_common.mavlink_url import check_url
@@ -104,19 +104,23 @@ class ZenohConfig:
 
 @dataclass(frozen=True)
 class CameraConfig(CameraIntrinsics):
-    """Intrinsics (px, :class:`~ibvs_common.intrinsics.CameraIntrinsics`), plumb-bob distortion
-    and the mounting offset (m, body FLU); ``source = "topic"`` takes them from ``<ns>/camera/info``."""
+    """Intrinsics (px, :class:`~ibvs_common.intrinsics.CameraIntrinsics`), the lens's distortion
+    (``distortion_model`` ``plumb_bob``, ``rational_polynomial`` or the fisheye ``equidistant``, as
+    ROS names them; :data:`~ibvs_common.intrinsics.DISTORTION_MODELS`) and the mounting offset
+    (m, body FLU); ``source = "topic"`` takes intrinsics and distortion from ``<ns>/camera/info``."""
 
     source: Literal["config", "topic"] = "config"
-    distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    distortion_model: str = "plumb_bob"
     offset_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.source not in ("config", "topic"):
             raise ValueError("source must be config or topic")
-        if not all(map(math.isfinite, (*self.distortion, *self.offset_flu_m))):
-            raise ValueError("distortion and offset_flu_m must be finite")
+        check_distortion(self.distortion_model, self.distortion)
+        if not all(map(math.isfinite, self.offset_flu_m)):
+            raise ValueError("offset_flu_m must be finite")
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from companion.fcu_shell import FcuShell
 from companion.feature_store import FeatureStore
 from companion.frame_inbox import FrameInbox
 from companion.teach import teach
-from companion.vision import FeatureExtractor, Intrinsics, Rejected
+from companion.vision import FeatureExtractor, Intrinsics, Rejected, TagExtractor, extractor_for
 from ibvs_common import __version__, ros2_wire, topics
 from ibvs_common.health import StatusFile
 from ibvs_common.image_wire import FrameError
@@ -74,19 +74,19 @@ class Companion:
         self.once = OnceLog(log)
         self.store = FeatureStore(self.once)
         self.fcu = FcuShell(config, self.store, self.once, self._publish_features, status, stop)
-        self.extractor: FeatureExtractor | None = None
+        self.extractor: FeatureExtractor | TagExtractor | None = None
         if config.camera.source == "config":
             cam = config.camera
-            self.extractor = self._make_extractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, cam.distortion))
+            self.extractor = self._make_extractor(Intrinsics(cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, cam.distortion,
+                                                                 cam.distortion_model))
         self.frames_received = 0
         self.inbox = FrameInbox()
         self.features_pub = None
         self.tlog: Tlog | None = None
         self.camera = config.zenoh.camera_stream
 
-    def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor:
-        d = self.config.detection
-        return FeatureExtractor(intrinsics, d.detector(), d.point_count)
+    def _make_extractor(self, intrinsics: Intrinsics) -> FeatureExtractor | TagExtractor:
+        return extractor_for(intrinsics, self.config.detection)
 
     # ---- camera thread ------------------------------------------------------------------
     def on_frame(self, sample) -> None:
@@ -138,7 +138,7 @@ class Companion:
         except FrameError as exc:
             self.once("bad_camera_info", f"camera info ignored: {exc}")
             return
-        intrinsics = Intrinsics(info.fx, info.fy, info.cx, info.cy, tuple(info.d))
+        intrinsics = Intrinsics(info.fx, info.fy, info.cx, info.cy, tuple(info.d), info.distortion_model)
         if self.extractor is None or self.extractor.intrinsics != intrinsics:
             self.extractor = self._make_extractor(intrinsics)
             log_event(log, "camera_info", fx=info.fx, fy=info.fy, cx=info.cx, cy=info.cy, d=list(info.d))

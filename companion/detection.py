@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ibvs_common import tag_family
+
 __all__ = ["DetectionConfig", "BlobDetector", "BlobTracker", "disc_like"]
 
 
@@ -183,14 +185,31 @@ class BlobTracker:
 
 @dataclass(frozen=True)
 class DetectionConfig(BlobDetector):
-    """The ``[detection]`` table: the detector's settings and the landmark count a frame must show."""
+    """The ``[detection]`` table: ``method = "blobs"`` (bright discs: the detector's settings and
+    the landmark count a frame must show) or ``"tags"`` (fiducial markers of ``family``, e.g.
+    ``apriltag_36h11``, with ``tag_ids``, default 0 to ``point_count`` - 1:
+    :mod:`companion.markers`)."""
 
     point_count: int = 4
+    method: str = "blobs"
+    family: str = "apriltag_36h11"
+    tag_ids: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.method not in ("blobs", "tags"):
+            raise ValueError(f"method must be blobs or tags, not {self.method!r}")
         if self.point_count < 3:
             raise ValueError("point_count must be >= 3")
+        if self.method == "tags":
+            tag_family.check_ids(self.family, self.ids)
+            if len(self.ids) != self.point_count:
+                raise ValueError(f"tag_ids names {len(self.ids)} markers, point_count is {self.point_count}")
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """The landmarks' marker ids (``method = "tags"``), in order."""
+        return tuple(self.tag_ids) or tuple(range(self.point_count))
 
     def detector(self) -> BlobDetector:
         return BlobDetector(self.threshold, self.min_area_px, self.max_area_px, self.grow_px)

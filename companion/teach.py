@@ -20,7 +20,7 @@ from ibvs_common.image_wire import FrameError
 from ibvs_common.logs import log_event
 from companion.moments import DegeneratePointSet, Moments, features_from_moments
 from ibvs_common.ros2_node import Ros2Node
-from companion.vision import FeatureExtractor, Intrinsics, PointMeasurement
+from companion.vision import Intrinsics, PointMeasurement, extractor_for
 from ibvs_common.zenoh_session import open_session
 
 __all__ = ["teach"]
@@ -32,8 +32,9 @@ def teach(config: CompanionConfig, out: Path, frames: int, timeout_s: float) -> 
     """Record ``s*`` from the current view (mean over ``frames`` valid frames) into ``out`` (TOML).
     Returns 0, or 4 when fewer valid frames than asked arrived within ``timeout_s``."""
     c = config
-    intrinsics = Intrinsics(c.camera.fx_px, c.camera.fy_px, c.camera.cx_px, c.camera.cy_px, c.camera.distortion)
-    extractor = FeatureExtractor(intrinsics, c.detection.detector(), c.detection.point_count)
+    intrinsics = Intrinsics(c.camera.fx_px, c.camera.fy_px, c.camera.cx_px, c.camera.cy_px, c.camera.distortion,
+                            c.camera.distortion_model)
+    extractor = extractor_for(intrinsics, c.detection)
     stream = c.zenoh.camera_stream
     views: list[Moments] = []
     done = threading.Event()

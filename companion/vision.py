@@ -15,20 +15,25 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from companion.detection import BlobDetector, BlobTracker
+from companion.detection import BlobDetector, BlobTracker, DetectionConfig
+from companion.markers import TagTracker, marker_centres
+from ibvs_common.intrinsics import undistort
 
-__all__ = ["Intrinsics", "PointMeasurement", "Rejected", "FeatureExtractor"]
+__all__ = ["Intrinsics", "PointMeasurement", "Rejected", "FeatureExtractor", "TagExtractor", "extractor_for"]
 
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole matrix entries (px) and plumb-bob distortion (k1, k2, p1, p2, k3)."""
+    """Pinhole matrix entries (px) and the lens distortion: ``model`` ``plumb_bob`` or
+    ``rational_polynomial`` (OpenCV's k1, k2, p1, p2[, k3[, k4-k6]]) or ``equidistant`` (the fisheye
+    k1-k4)."""
 
     fx: float
     fy: float
     cx: float
     cy: float
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    model: str = "plumb_bob"
 
     @property
     def matrix(self) -> np.ndarray:
@@ -36,8 +41,7 @@ class Intrinsics:
 
     def normalize(self, pixels: np.ndarray) -> np.ndarray:
         """Pixel points (N, 2) -> undistorted normalized points (N, 2)."""
-        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(pts, self.matrix, np.asarray(self.distortion, dtype=np.float64)).reshape(-1, 2)
+        return undistort(pixels, self.matrix, self.distortion, self.model)
 
 
 @dataclass(frozen=True)
@@ -77,3 +81,31 @@ class FeatureExtractor:
         if not np.all(np.isfinite(points)):
             return Rejected("non-finite points", stamp_ns)
         return PointMeasurement(points, stamp_ns)
+
+
+class TagExtractor:
+    """Frame -> :class:`PointMeasurement` or :class:`Rejected` from fiducial markers
+    (:class:`~companion.markers.TagTracker`): the undistorted centres of the markers ``ids``, in
+    that order; a frame missing one is rejected, naming it."""
+
+    def __init__(self, intrinsics: Intrinsics, family: str, ids: tuple[int, ...]):
+        self.intrinsics = intrinsics
+        self.tracker = TagTracker(family, ids)
+        self.point_count = len(ids)
+
+    def measure(self, image: np.ndarray, stamp_ns: int) -> PointMeasurement | Rejected:
+        corners, missing = self.tracker.detect(image)
+        if missing:
+            why = f"; {self.tracker.last_note}" if self.tracker.last_note else ""
+            return Rejected(f"missing landmark: marker {', '.join(map(str, missing))} not seen{why}", stamp_ns)
+        points = marker_centres(self.intrinsics.normalize(corners.reshape(-1, 2)).reshape(-1, 4, 2))
+        if not np.all(np.isfinite(points)):
+            return Rejected("non-finite points", stamp_ns)
+        return PointMeasurement(points, stamp_ns)
+
+
+def extractor_for(intrinsics: Intrinsics, detection: DetectionConfig) -> FeatureExtractor | TagExtractor:
+    """The extractor the ``[detection]`` table names: blobs (``method = "blobs"``) or markers."""
+    if detection.method == "tags":
+        return TagExtractor(intrinsics, detection.family, detection.ids)
+    return FeatureExtractor(intrinsics, detection.detector(), detection.point_count)

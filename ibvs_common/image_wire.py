@@ -20,7 +20,7 @@ by stamp. Intrinsics come as a ``sensor_msgs/msg/CameraInfo`` (:func:`camera_inf
 
 Camera info on the ``raw``/``jpeg`` keys (``<ns>/camera/info``) is JSON: ``{"width", "height",
 "fx", "fy", "cx", "cy", "distortion_model", "d"}`` (px; ``plumb_bob`` with k1, k2, p1, p2, k3, or
-``rational_polynomial`` with 8 coefficients).
+``rational_polynomial`` with 8 coefficients, ``equidistant``: the fisheye k1-k4).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ ROS_PIXEL_FORMATS = ("mono8", "rgb8", "bgr8", "rgba8", "bgra8", "yuv422_yuy2", "
 ROS_COMPRESSED_FORMATS = ("jpeg", "png")
 _TO_GREY = {"rgb8": (3, cv2.COLOR_RGB2GRAY), "bgr8": (3, cv2.COLOR_BGR2GRAY), "rgba8": (4, cv2.COLOR_RGBA2GRAY),
             "bgra8": (4, cv2.COLOR_BGRA2GRAY), "yuv422_yuy2": (2, cv2.COLOR_YUV2GRAY_YUY2), "yuv422": (2, cv2.COLOR_YUV2GRAY_UYVY)}
-_DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8}
+_DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 _MAGIC = b"IBVF"
 _HEADER = struct.Struct("<4sHHIIqQ")
 _MONO8, _JPEG = 0, 1
@@ -71,7 +71,7 @@ class Frame:
 
 @dataclass(frozen=True)
 class CameraInfo:
-    """Pinhole intrinsics (px) and plumb-bob distortion of a camera."""
+    """Pinhole intrinsics (px) and the lens distortion of a camera (model and coefficients)."""
 
     width: int
     height: int
@@ -92,8 +92,8 @@ class CameraInfo:
             raise FrameError("camera info: fx, fy must be finite and > 0, cx, cy finite")
         most = _DISTORTION_MODELS.get(self.distortion_model)
         if most is None or len(self.d) > most or not all(map(number, self.d)):
-            raise FrameError("camera info: distortion must be plumb_bob (at most 5 finite coefficients) or "
-                             "rational_polynomial (at most 8)")
+            raise FrameError("camera info: distortion must be plumb_bob (at most 5 finite coefficients), "
+                             "rational_polynomial (at most 8) or equidistant (at most 4)")
 
     def to_json(self) -> bytes:
         return json.dumps(asdict(self)).encode()

@@ -11,12 +11,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-__all__ = ["CameraIntrinsics", "MAX_SIDE_PX"]
+__all__ = ["CameraIntrinsics", "MAX_SIDE_PX", "DISTORTION_MODELS", "check_distortion", "undistort"]
 
 MAX_SIDE_PX = 4096
 """The largest image side (px) a camera may declare: the frame decoder's pixel budget."""
+
+DISTORTION_MODELS = {"plumb_bob": (0, 4, 5), "rational_polynomial": (0, 8), "equidistant": (0, 4)}
+"""Lens models by their ROS ``distortion_model`` name and the coefficient counts each takes:
+OpenCV's ``k1, k2, p1, p2[, k3[, k4, k5, k6]]`` and its fisheye model's ``k1, k2, k3, k4``."""
+
+
+def check_distortion(model: str, coefficients: tuple[float, ...]) -> None:
+    """``ValueError`` unless ``model`` is one of :data:`DISTORTION_MODELS` with a count of finite
+    coefficients it takes (none: no distortion)."""
+    if model not in DISTORTION_MODELS:
+        raise ValueError(f"distortion_model must be one of {', '.join(DISTORTION_MODELS)}, not {model!r}")
+    if len(coefficients) not in DISTORTION_MODELS[model] or not all(map(math.isfinite, coefficients)):
+        counts = " or ".join(map(str, DISTORTION_MODELS[model][1:]))
+        raise ValueError(f"{model} distortion takes {counts} finite coefficients, got {len(coefficients)}")
 
 
 @dataclass(frozen=True)
@@ -42,3 +57,23 @@ class CameraIntrinsics:
     def matrix(self) -> np.ndarray:
         """The (3, 3) camera matrix K."""
         return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+
+_UNDISTORT_UNTIL = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+"""OpenCV's plain ``undistortPoints`` stops after 5 fixed-point iterations (0.1 px off in a wide
+lens's corners); iterate until the normalized point moves less than this."""
+
+
+def undistort(pixels: np.ndarray, matrix: np.ndarray, distortion: tuple[float, ...], model: str = "plumb_bob") -> np.ndarray:
+    """Pixels (N, 2) of a camera of ``matrix`` (3, 3) and lens ``model`` / ``distortion`` ->
+    undistorted normalized points (N, 2), inverted to 1e-10 (OpenCV's own inverse)."""
+    pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    d = np.asarray(distortion, dtype=np.float64)
+    if model == "equidistant":
+        until = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+        return cv2.fisheye.undistortPoints(pts, matrix, d, criteria=until).reshape(-1, 2)
+    if not any(distortion):
+        return cv2.undistortPoints(pts, matrix, d).reshape(-1, 2)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+        return cv2.undistortPointsIter(pts, matrix, d, None, None, _UNDISTORT_UNTIL).reshape(-1, 2)
+    return cv2.undistortPoints(pts, matrix, d, None, None, None, _UNDISTORT_UNTIL).reshape(-1, 2)  # OpenCV 5

@@ -2,9 +2,10 @@
 
 A case file has the tables ``[case]``, ``[start]``, ``[goal]``, ``[vehicle]``,
 ``[rotors]``, ``[camera]``, ``[sensing]``, ``[landmarks]``, ``[controller]``,
-``[level]`` (the level mode, off by default), ``[timing]``, and optionally ``[wind]`` and
-``[clutter]`` (bright ground markings that are not landmarks, for the camera); every key is checked (unknown keys are errors) and every unit is
-in its name. Poses are world frame (x, y level, z up, m) with yaw in rad.
+``[level]`` (the level mode, off by default), ``[timing]``, and optionally ``[wind]``,
+``[clutter]`` (bright ground markings that are not landmarks, for the camera), and the plant's
+``[render]`` / ``[frames]`` keys of a realistic camera (:class:`Picture`); every key is checked
+(unknown keys are errors) and every unit is in its name. Poses are world frame (x, y level, z up, m) with yaw in rad.
 
 A case may start from another one: ``[case] base = "case1.toml"`` (a path
 relative to the file) loads that case first and overrides it key by key.
@@ -15,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from typing import Literal
+from typing import Any, Literal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,11 +27,13 @@ from companion.level import LevelSettings
 from companion.moments import DegeneratePointSet, Moments, features_from_moments
 from ibvs_common.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
+from sitl_plant.config import FrameOutput
+from sitl_plant.render import RenderSettings
 from sitl_plant.rigid_body import RigidBodyParams
 from sitl_plant.wind import WindSettings
 from sitl_plant.world import Clutter, Landmarks, Pose, Rotors, Sensing, World
 
-__all__ = ["CaseInfo", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "with_output",
+__all__ = ["CaseInfo", "Picture", "Timing", "Case", "load_case", "case_from_dict", "DesiredFeatures", "with_control_rate", "with_output",
            "RATES_CONTROL_RATE_HZ"]
 
 RATES_CONTROL_RATE_HZ = 250.0
@@ -39,7 +42,7 @@ RATES_CONTROL_RATE_HZ = 250.0
 _PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 MAX_DURATION_S = 3600.0
 _SECTIONS = ("case", "start", "goal", "vehicle", "rotors", "camera", "sensing", "landmarks", "wind", "clutter", "controller",
-             "level", "timing")
+             "level", "timing", "render", "frames")
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,25 @@ class CaseInfo:
 
 
 
+
+
+@dataclass(frozen=True)
+class Picture:
+    """The plant's ``[render]`` and ``[frames]`` keys a case sets: its camera's realism (lens blur,
+    lighting, exposure, noise: :class:`~sitl_plant.render.RenderSettings`) and the frames' wire
+    (``raw`` or ``jpeg`` and its quality); the SITL plant config's own values for the rest."""
+
+    render: tuple[tuple[str, Any], ...] = ()
+    frames: tuple[tuple[str, Any], ...] = ()
+
+    @classmethod
+    def from_case(cls, data: dict) -> Picture:
+        render, frames = data.get("render") or {}, data.get("frames") or {}
+        built_render, built_frames = build(RenderSettings, render, "render"), build(FrameOutput, frames, "frames")
+        if built_frames.encoding not in ("raw", "jpeg"):
+            raise ConfigError("[frames] encoding of a case must be raw or jpeg (ROS 2 output is the plant config's)")
+        return cls(tuple((k, getattr(built_render, k)) for k in sorted(render)),
+                   tuple((k, getattr(built_frames, k)) for k in sorted(frames)))
 
 
 @dataclass(frozen=True)
@@ -137,6 +159,7 @@ class Case:
     level: LevelSettings = field(default_factory=LevelSettings)
     wind: WindSettings = field(default_factory=WindSettings)
     clutter: Clutter = field(default_factory=Clutter)
+    picture: Picture = field(default_factory=Picture)
     source: str = field(default="", compare=False)
 
     @property
@@ -181,6 +204,7 @@ def case_from_dict(data: dict, source: str = "") -> Case:
         level=build(LevelSettings, data.get("level"), "level"),
         wind=world.wind,
         clutter=world.clutter,
+        picture=Picture.from_case(data),
         source=source,
     )
     _check_view(case, source)

@@ -7,7 +7,10 @@ pitch, yaw about body FLU, deg) where the camera is not mounted where the
 companion believes it is. Pixels: ``u = fx X/Z + cx`` (column) and
 ``v = fy Y/Z + cy`` (row).
 
-The paper's "2 pixels ~ 7.5 mm at 0.5 m" fixes ``fx = fy ~ 133 px``.
+The paper's "2 pixels ~ 7.5 mm at 0.5 m" fixes ``fx = fy ~ 133 px``. A lens may distort the
+picture (``distortion``, OpenCV's and ROS's models: ``plumb_bob`` k1, k2, p1, p2[, k3],
+``rational_polynomial`` 8 coefficients, ``equidistant`` the fisheye k1-k4); the renderer draws
+it (:mod:`sitl_plant.lens`); these projections stay the ideal pinhole ones.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from functools import cached_property
 import numpy as np
 
 from ibvs_common.frames import CAMERA_FROM_BODY, quat_from_euler, quat_to_matrix
-from ibvs_common.intrinsics import CameraIntrinsics
+from ibvs_common.intrinsics import CameraIntrinsics, check_distortion
 
 __all__ = ["PinholeCamera"]
 
@@ -32,9 +35,12 @@ class PinholeCamera(CameraIntrinsics):
 
     offset_flu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mount_error_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    distortion: tuple[float, ...] = ()
+    distortion_model: str = "plumb_bob"
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        check_distortion(self.distortion_model, self.distortion)
         if len(self.mount_error_deg) != 3 or not all(math.isfinite(v) and abs(v) <= 10 for v in self.mount_error_deg):
             raise ValueError("mount_error_deg must be 3 finite angles within +-10 deg")
 

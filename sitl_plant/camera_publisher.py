@@ -51,7 +51,8 @@ class CameraPublisher:
         self.steps = session.declare_publisher(topics.truth_steps(ns), encoding=zenoh.Encoding("application/octet-stream"))
         self.rows: list[list[float]] = []
         cam = config.camera
-        self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px)
+        self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px,
+                                      cam.distortion_model, cam.distortion)
         # JSON intrinsics carry no stamp: encoded once; a ROS 2 CameraInfo is stamped with each frame
         self.info_payload = None if self.stream.encoding == "ros2" else self.stream.encode_info(self.camera_info)
 

@@ -19,6 +19,7 @@ from ibvs_common.image_wire import Frame
 from ibvs_common.frames import floats, gravity_direction
 from sitl_plant.attitude_error import AttitudeError
 from sitl_plant.config import PlantConfig
+from sitl_plant.exposure import AutoExposure
 from sitl_plant.flight_controller import DESCENDING_MODES, FlightController, Mode
 from sitl_plant.ground import ground_contact
 from sitl_plant.imu import Imu
@@ -51,6 +52,7 @@ class Plant:
             render = dataclasses.replace(render, point_noise_px=config.sensing.noise_px)
         self._render_settings = render
         self._renderer: Renderer | None = None  # built on the first frame: the in-process loop never renders
+        self.auto_exposure = AutoExposure(render.auto_exposure_speed) if render.auto_exposure else None
         gear = config.ground.gear_height_m
         if config.start is None:
             self.state = RigidBodyState.at_rest((0.0, 0.0, gear))
@@ -120,7 +122,7 @@ class Plant:
     def renderer(self) -> Renderer:
         """The camera's renderer (its ground texture takes ~0.1 s to make, so only when first needed)."""
         if self._renderer is None:
-            self._renderer = Renderer(self.config.camera, self.config.landmarks.array, self._render_settings, self.config.clutter)
+            self._renderer = Renderer(self.config.camera, self.config.landmarks, self._render_settings, self.config.clutter)
         return self._renderer
 
     def frame_due(self) -> bool:
@@ -138,9 +140,13 @@ class Plant:
         the frames after the start do not depend on how often it was repeated."""
         seq = self.frame_seq if repeat == 0 else self.frame_seq - 1
         rng = np.random.default_rng((self.config.seed, seq, repeat)) if self.renderer.settings.noisy else None
-        img = self.renderer.render(self.state.position_m, self.state.quat, rng)
+        s, exposure = self.state, self.auto_exposure
+        img = self.renderer.render(s.position_m, s.quat, rng, s.velocity_m_s, s.omega_rad_s, self.time_s,
+                                   exposure.gain if exposure is not None else 1.0)
         if repeat == 0:
             self.frame_seq += 1
+            if exposure is not None:
+                exposure.meter(img)
         return Frame(img, stamp_ns=self.time_us * 1000, seq=seq)
 
     def setpoints_matter(self) -> bool:

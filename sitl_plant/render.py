@@ -1,4 +1,5 @@
-"""OpenCV rendering of the downward camera: a textured ground plane with white landmark discs.
+"""OpenCV rendering of the downward camera: a textured ground plane with white landmark discs or
+fiducial markers, seen through the lens, over the exposure, by the sensor.
 
 The ground (world plane z = 0) carries a smooth random texture (grey 40-110,
 seeded) warped into the image by the plane's homography. Each landmark is a
@@ -11,6 +12,15 @@ Two seeded noises: ``pixel_noise`` (grey levels, on every pixel) and
 ``point_noise_px``: each disc of each frame drawn shifted by a Gaussian image
 offset of that s.d. (px), the paper's "Gaussian noise of 2 pixels added to the
 image" (Cases 6 and 7) as a detector would then measure it.
+
+A real camera's picture, each part off by default (the paper's cases stay ideal):
+``[landmarks] marker`` draws AprilTag / ArUco markers instead of discs (:mod:`sitl_plant.tags`);
+``[camera] distortion`` draws the lens (:mod:`sitl_plant.lens`); ``exposure_s`` integrates the
+view over the exposure along the vehicle's motion (the views from ``blur_samples`` poses spread
+evenly over an exposure centred on the frame's stamp, moved by the body's velocity and rates,
+averaged: :meth:`Renderer._blurred`); ``lighting_steps``, ``vignetting``, ``auto_exposure`` and ``full_well_e`` make the
+sensor's grey levels (:mod:`sitl_plant.exposure`). Rolling shutter is not modelled: every row
+sees the same exposure window (a global shutter).
 """
 
 from __future__ import annotations
@@ -20,17 +30,29 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ibvs_common.frames import quat_to_matrix
+from ibvs_common.frames import quat_integrate, quat_to_matrix
+from ibvs_common.intrinsics import CameraIntrinsics
 from sitl_plant.camera import PinholeCamera
-from sitl_plant.world import Clutter
+from sitl_plant.exposure import light_at, sensor_noise, vignette
+from sitl_plant.lens import Lens
+from sitl_plant.tags import TagPainter
+from sitl_plant.world import Clutter, Landmarks
 
 __all__ = ["RenderSettings", "Renderer"]
+
+_BLUR_MARGIN_PX = 24
+"""The picture drawn reaches this far past the view when motion blur moves it (px; 1 m/s and
+3 rad/s over 8 ms at 0.5 m move a 133 px focal length's view ~5 px)."""
 
 
 @dataclass(frozen=True)
 class RenderSettings:
     """Landmark disc radius (m), supersampling factor, texture extent (m) / resolution (px/m) /
-    seed, landmark and ground grey levels, additive pixel noise s.d. (grey levels)."""
+    seed, landmark and ground grey levels, read noise s.d. (``pixel_noise``, grey levels), point
+    noise (px); the real camera's parts: exposure time (s, 0: an instant) and the poses it is
+    integrated over, lighting steps ``(time_s, factor)``, vignetting (light lost at the corner, 0-1),
+    auto exposure and its speed (share of the log error corrected a frame), full well (electrons
+    at grey 255; 0: no shot noise)."""
 
     landmark_radius_m: float = 0.05
     supersample: int = 4
@@ -42,25 +64,40 @@ class RenderSettings:
     ground_grey_max: int = 110
     pixel_noise: float = 0.0
     point_noise_px: float = 0.0
+    exposure_s: float = 0.0
+    blur_samples: int = 5
+    lighting_steps: tuple[tuple[float, float], ...] = ()
+    vignetting: float = 0.0
+    auto_exposure: bool = False
+    auto_exposure_speed: float = 0.3
+    full_well_e: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.landmark_radius_m > 0 or self.supersample < 1 or self.pixel_noise < 0 or self.point_noise_px < 0:
             raise ValueError("landmark_radius_m > 0, supersample >= 1, pixel_noise >= 0, point_noise_px >= 0")
         if not 0 <= self.ground_grey_min < self.ground_grey_max < self.landmark_grey <= 255:
             raise ValueError("need 0 <= ground_grey_min < ground_grey_max < landmark_grey <= 255")
+        if not (0 <= self.exposure_s <= 0.1 and 2 <= self.blur_samples <= 32):
+            raise ValueError("exposure_s in 0-0.1 s, blur_samples in 2-32")
+        if any(len(step) != 2 or not (step[0] >= 0 and 0.01 <= step[1] <= 100) for step in self.lighting_steps):
+            raise ValueError("lighting_steps items are [time_s >= 0, factor in 0.01-100]")
+        if not (0 <= self.vignetting < 1 and 0 < self.auto_exposure_speed <= 1 and 0 <= self.full_well_e <= 1e7):
+            raise ValueError("vignetting in [0, 1), auto_exposure_speed in (0, 1], full_well_e in 0-1e7 electrons")
 
     @property
     def noisy(self) -> bool:
-        return self.pixel_noise > 0 or self.point_noise_px > 0
+        return self.pixel_noise > 0 or self.point_noise_px > 0 or self.full_well_e > 0
 
 
 class Renderer:
-    """Renders frames of ``landmarks_world_m`` (N, 3) seen by ``camera``."""
+    """Renders frames of ``landmarks`` (:class:`~sitl_plant.world.Landmarks`, or their (N, 3) world
+    positions for discs) seen by ``camera``."""
 
-    def __init__(self, camera: PinholeCamera, landmarks_world_m: np.ndarray, settings: RenderSettings = RenderSettings(),
+    def __init__(self, camera: PinholeCamera, landmarks: Landmarks | np.ndarray, settings: RenderSettings = RenderSettings(),
                  clutter: Clutter = Clutter()):
         self.camera = camera
-        self.landmarks = np.asarray(landmarks_world_m, dtype=float)
+        marks = landmarks if isinstance(landmarks, Landmarks) else None
+        self.landmarks = marks.array if marks is not None else np.asarray(landmarks, dtype=float)
         self.settings = settings
         self.texture = self._make_texture()
         self._paint(clutter)
@@ -68,9 +105,21 @@ class Renderer:
         ppm = settings.texture_px_per_m
         # world (X, Y, 1) from texture (u, v, 1): u grows with X, v grows with -Y
         self._world_from_texture = np.array([[1 / ppm, 0, -half], [0, -1 / ppm, half], [0, 0, 1.0]])
-        self._intrinsics = np.array([[camera.fx_px, 0, camera.cx_px], [0, camera.fy_px, camera.cy_px], [0, 0, 1.0]])
+        self.lens = Lens(camera) if camera.distortion and any(camera.distortion) else None
+        view = self.lens.canvas if self.lens is not None else camera  # the ideal pinhole picture drawn
+        # blur moves the view: draw a margin that the moved views take their border from, cut off after
+        self._margin = _BLUR_MARGIN_PX if settings.exposure_s > 0 else 0
+        m = self._margin
+        self.view = CameraIntrinsics(view.fx_px, view.fy_px, view.cx_px + m, view.cy_px + m, view.width_px + 2 * m,
+                                     view.height_px + 2 * m)
+        self._intrinsics = self.view.matrix
         angles = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         self._circle = settings.landmark_radius_m * np.column_stack([np.cos(angles), np.sin(angles), np.zeros(48)])
+        self.tags = None
+        if marks is not None and marks.tags:
+            self.tags = TagPainter(marks.marker, marks.ids, marks.array, marks.tag_size_m, settings.landmark_grey, settings.supersample)
+        self._vignette = (vignette(camera.width_px, camera.height_px, camera.cx_px, camera.cy_px, settings.vignetting)
+                          if settings.vignetting > 0 else None)
 
     def _make_texture(self) -> np.ndarray:
         s = self.settings
@@ -103,26 +152,73 @@ class Renderer:
         t = -R @ np.asarray(position_m, dtype=float) - self.camera.camera_from_body @ np.asarray(self.camera.offset_flu_m)
         return R, t
 
-    def render(self, position_m: np.ndarray, quat: np.ndarray, rng: np.random.Generator | None = None) -> np.ndarray:
-        """The mono8 frame (H, W) seen from the body pose (position m world, quat body FLU -> world)."""
-        cam, s = self.camera, self.settings
+    def render(self, position_m: np.ndarray, quat: np.ndarray, rng: np.random.Generator | None = None,
+               velocity_m_s: np.ndarray | None = None, omega_rad_s: np.ndarray | None = None, time_s: float = 0.0,
+               gain: float = 1.0) -> np.ndarray:
+        """The mono8 frame (H, W) seen from the body pose (position m world, quat body FLU -> world)
+        at ``time_s`` (s, the middle of the exposure) with the sensor's ``gain``; with an exposure
+        time, the body's velocity (m/s, world) and rates (rad/s, body FLU) move the view over it."""
+        s = self.settings
+        if s.noisy and rng is None:
+            raise ValueError("pixel or point noise needs a seeded rng")
+        shifts = (rng.normal(0.0, s.point_noise_px, (len(self.landmarks), 2)) if s.point_noise_px > 0
+                  else np.zeros((len(self.landmarks), 2)))
+        img = self._scene(position_m, quat, shifts)
+        if s.exposure_s > 0 and velocity_m_s is not None and omega_rad_s is not None:
+            img = self._blurred(img, position_m, quat, np.asarray(velocity_m_s, dtype=float), omega_rad_s)
+        if self.lens is not None:
+            img = self.lens.distort(img, self._margin)
+        elif self._margin:
+            img = img[self._margin:-self._margin, self._margin:-self._margin]
+        light = gain * light_at(s.lighting_steps, time_s)
+        if light != 1.0:
+            img *= np.float32(light)
+        if self._vignette is not None:
+            img *= self._vignette
+        if s.full_well_e > 0:
+            img = sensor_noise(img, s.full_well_e, s.pixel_noise, rng)
+        elif s.pixel_noise > 0:
+            img += rng.normal(0.0, s.pixel_noise, img.shape).astype(np.float32)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+    def _blurred(self, img: np.ndarray, position_m: np.ndarray, quat: np.ndarray, velocity_m_s: np.ndarray,
+                 omega_rad_s: np.ndarray) -> np.ndarray:
+        """The mean of the views from ``blur_samples`` poses spread over the exposure (centred on
+        this one, moved at the body's velocity and rates). Everything drawn lies on the ground
+        plane, so each view is this one moved by the plane's homography between the two poses:
+        exact but for the canvas border (repeated) and the bilinear resampling."""
+        s = self.settings
+        K = self._intrinsics
+        plane_from_image = np.linalg.inv(K @ self._plane_to_camera(position_m, quat))
+        total = np.zeros_like(img)
+        for dt in ((np.arange(s.blur_samples) + 0.5) / s.blur_samples - 0.5) * s.exposure_s:
+            H = K @ self._plane_to_camera(position_m + velocity_m_s * dt, quat_integrate(quat, omega_rad_s, dt)) @ plane_from_image
+            total += cv2.warpPerspective(img, H, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return total / np.float32(s.blur_samples)
+
+    def _plane_to_camera(self, position_m: np.ndarray, quat: np.ndarray) -> np.ndarray:
+        """(3, 3): world (X, Y, 1) on z = 0 -> camera coordinates."""
+        R, t = self._camera_from_world(position_m, quat)
+        return np.column_stack([R[:, 0], R[:, 1], t])
+
+    def _scene(self, position_m: np.ndarray, quat: np.ndarray, shifts_px: np.ndarray) -> np.ndarray:
+        """The ideal pinhole picture (float32, of :attr:`view`): ground, clutter, landmarks."""
+        view, s = self.view, self.settings
         R, t = self._camera_from_world(position_m, quat)
         plane = np.column_stack([R[:, 0], R[:, 1], t])  # (X, Y, 1) on z = 0 -> camera
         H = self._intrinsics @ plane @ self._world_from_texture
         mid = (s.ground_grey_min + s.ground_grey_max) // 2
-        img = cv2.warpPerspective(self.texture, H, (cam.width_px, cam.height_px), flags=cv2.INTER_LINEAR,
+        img = cv2.warpPerspective(self.texture, H, (view.width_px, view.height_px), flags=cv2.INTER_LINEAR,
                                   borderMode=cv2.BORDER_CONSTANT, borderValue=mid).astype(np.float32)
-        if s.noisy and rng is None:
-            raise ValueError("pixel or point noise needs a seeded rng")
-        for centre in self.landmarks:
-            shift = rng.normal(0.0, s.point_noise_px, 2) if s.point_noise_px > 0 else np.zeros(2)
-            self._draw_disc(img, R, t, centre, shift)
-        if s.pixel_noise > 0:
-            img += rng.normal(0.0, s.pixel_noise, img.shape).astype(np.float32)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        if self.tags is not None:
+            self.tags.paint(img, self._intrinsics, R, t)
+        else:
+            for centre, shift in zip(self.landmarks, shifts_px):
+                self._draw_disc(img, R, t, centre, shift)
+        return img
 
     def _draw_disc(self, img: np.ndarray, R: np.ndarray, t: np.ndarray, centre: np.ndarray, shift_px: np.ndarray) -> None:
-        cam, s = self.camera, self.settings
+        cam, s = self.view, self.settings
         outline = (centre + self._circle) @ R.T + t
         if np.any(outline[:, 2] <= 0.02):
             return

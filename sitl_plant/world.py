@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ibvs_common import tag_family
 from ibvs_common.frames import quat_from_euler
 from ibvs_common.tomlconfig import build
 from sitl_plant.camera import PinholeCamera
@@ -92,15 +93,41 @@ class Sensing:
 
 @dataclass(frozen=True)
 class Landmarks:
-    """Landmark positions on the ground (m, world), at least 3, not isotropic."""
+    """Landmark positions on the ground (m, world), at least 3, not isotropic, and what marks them:
+    ``marker = "disc"`` (white discs of the ``[render]`` radius) or a fiducial family
+    (:data:`~ibvs_common.tag_family.FAMILIES`, e.g. ``apriltag_36h11``): flat square markers of
+    ``tag_size_m`` (the black square's side, m) centred on the points, their top edge towards world
+    +y, with ids ``tag_ids`` (default 0, 1, ... in the points' order) and a white quiet zone of one cell."""
 
     points_m: tuple[tuple[float, float, float], ...] = ()
+    marker: str = "disc"
+    tag_size_m: float = 0.2
+    tag_ids: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not 3 <= len(self.points_m) <= MAX_LANDMARKS:
             raise ValueError(f"need at least 3 landmarks and at most {MAX_LANDMARKS}")
         if not all(math.isfinite(v) and abs(v) <= MAX_RANGE_M for p in self.points_m for v in p):
             raise ValueError(f"landmark coordinates must be finite, within +-{MAX_RANGE_M:g} m")
+        if self.tags:
+            tag_family.check_ids(self.marker, self.ids)
+            if len(self.ids) != len(self.points_m):
+                raise ValueError(f"tag_ids names {len(self.ids)} markers for {len(self.points_m)} points")
+            if not (math.isfinite(self.tag_size_m) and 0.01 <= self.tag_size_m <= 10.0):
+                raise ValueError("tag_size_m must be in 0.01-10 m")
+
+    @property
+    def tags(self) -> bool:
+        """Whether the landmarks are fiducial markers (not discs)."""
+        if self.marker == "disc":
+            return False
+        tag_family.dictionary(self.marker)  # ValueError naming the families
+        return True
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """The markers' ids in the points' order."""
+        return tuple(self.tag_ids) or tuple(range(len(self.points_m)))
 
     @property
     def array(self) -> np.ndarray:

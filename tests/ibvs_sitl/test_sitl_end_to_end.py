@@ -88,19 +88,31 @@ def test_case1_at_250_hz_setpoints_converges_with_lockstep_exchanges_at_that_rat
     assert 4500 <= summary["setpoints_received"] <= 5500  # 250 Hz for 20 s, not 1 kHz
 
 
-def test_case1_over_a_cluttered_field_uses_every_frame_and_converges(tmp_path):
+def test_case1_over_a_cluttered_field_under_a_passing_cloud_converges(tmp_path):
     # every frame of this case shows 6-7 bright blobs for 4 landmarks (docs/reliability.md): before
-    # clutter rejection each was "extra landmark" and the run never got its first features
+    # clutter rejection each was "extra landmark" and the run never got its first features; the
+    # cloud at 5 s darkens the discs below the threshold until auto exposure makes up for it
+    summary, log = _run_case(tmp_path, "case1-clutter", "16")
+    assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
+    assert summary["failsafe_events"] == [] and summary["frames_published"] - summary["frames_used"] <= 4, summary
+    assert "extra landmark" not in log and 'reason="missing landmark: 0 blobs' in log  # the cloud's frames, logged once
+
+
+def test_case1_over_apriltags_through_a_real_cameras_eyes_converges(tmp_path):
+    # lens distortion, motion blur, shot and read noise, vignetting, JPEG, a cloud at 8 s
+    summary, log = _run_case(tmp_path, "case1-tags", "12")
+    assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
+    assert summary["failsafe_events"] == [] and summary["frames_published"] - summary["frames_used"] <= 2, summary
+
+
+def _run_case(tmp_path, name, duration):
     import json
     import subprocess
     import sys
 
     from tests.conftest import CASES
 
-    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(CASES / "case1-clutter.toml"), "--json",
-                           "--duration", "16", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", str(CASES / f"{name}.toml"), "--json",
+                           "--duration", duration, "--out", str(tmp_path)], capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
-    assert summary["converged"] and summary["final_position_error_m"] <= 0.05, summary
-    assert summary["frames_used"] == summary["frames_published"] and summary["failsafe_events"] == [], summary
-    assert "frame_rejected" not in (next(tmp_path.glob("case1-clutter-*")) / "companion.log").read_text()
+    return json.loads(proc.stdout), (next(tmp_path.glob(f"{name}-*")) / "companion.log").read_text()

@@ -1,0 +1,71 @@
+"""Lens distortion drawn into the frames: an ideal pinhole picture remapped through the lens model.
+
+The renderer draws the scene with an ideal pinhole camera on a *canvas* (same focal lengths,
+larger where the lens gathers light from outside the pinhole view, as a barrel lens does), then
+:meth:`Lens.distort` samples the canvas once per output pixel: output pixel (u, v) shows the
+scene at the undistorted normalized point OpenCV's inverse of the model gives for it
+(:func:`~ibvs_common.intrinsics.undistort`), the same coefficients the companion
+undistorts with. The map is made once (~0.3 s for 640 x 480).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ibvs_common.intrinsics import CameraIntrinsics, undistort
+from sitl_plant.camera import PinholeCamera
+
+__all__ = ["Lens", "distorted_pixels"]
+
+_MAX_CANVAS_GROWTH = 1.0
+"""The canvas reaches at most this many image sides past each edge (a fisheye rim sees ~90 deg off
+axis: beyond this the border is repeated)."""
+
+
+def distorted_pixels(camera: PinholeCamera, normalized: np.ndarray) -> np.ndarray:
+    """Ideal normalized points (N, 2) -> pixels (N, 2) through the camera's lens model (OpenCV's projection)."""
+    pts = np.column_stack([np.asarray(normalized, dtype=np.float64), np.ones(len(normalized))]).reshape(-1, 1, 3)
+    d = np.asarray(camera.distortion or (0.0,) * 4, dtype=np.float64)
+    zero = np.zeros(3)
+    if camera.distortion_model == "equidistant":
+        out, _ = cv2.fisheye.projectPoints(pts, zero, zero, camera.matrix, d)
+    else:
+        out, _ = cv2.projectPoints(pts, zero, zero, camera.matrix, d)
+    return out.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class _Canvas(CameraIntrinsics):
+    """The ideal pinhole picture the lens map samples."""
+
+
+class Lens:
+    """The distortion map of ``camera`` (``camera.distortion`` not empty)."""
+
+    def __init__(self, camera: PinholeCamera):
+        w, h = camera.width_px, camera.height_px
+        vs, us = np.mgrid[0:h, 0:w].astype(np.float64)
+        pixels = np.column_stack([us.ravel(), vs.ravel()]).reshape(-1, 1, 2)
+        ideal = undistort(pixels, camera.matrix, camera.distortion, camera.distortion_model)
+        u = ideal[:, 0] * camera.fx_px
+        v = ideal[:, 1] * camera.fy_px
+        grow = _MAX_CANVAS_GROWTH
+        left = float(np.clip(-u.min(), 0, grow * w)) + 2
+        top = float(np.clip(-v.min(), 0, grow * h)) + 2
+        right = float(np.clip(u.max(), 0, grow * w)) + 2
+        bottom = float(np.clip(v.max(), 0, grow * h)) + 2
+        self.canvas = _Canvas(camera.fx_px, camera.fy_px, left, top, int(np.ceil(left + right)) + 1,
+                              int(np.ceil(top + bottom)) + 1)
+        self.map_x = (u + left).reshape(h, w).astype(np.float32)
+        self.map_y = (v + top).reshape(h, w).astype(np.float32)
+
+    def distort(self, canvas_image: np.ndarray, margin_px: int = 0) -> np.ndarray:
+        """The camera's picture (H, W, float32) from the ideal canvas picture (bilinear), drawn
+        ``margin_px`` past the canvas on every side."""
+        if margin_px:
+            return cv2.remap(canvas_image, self.map_x + margin_px, self.map_y + margin_px, cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(canvas_image, self.map_x, self.map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
