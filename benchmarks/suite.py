@@ -12,6 +12,8 @@ run and the ratio to it:
 * in-process Case 1 at 1 kHz and 250 Hz (the default), against 1 kHz;
 * frame -> features median / p99 at 320x240, 640x480 and 1280x720 (the companion's tracking
   extractor), against whole-image detection;
+* fiducial markers at 640x480 (case1-tags): the companion's TagExtractor against whole-image
+  ``cv2.aruco`` detection and the blob extractor, the realistic render, lockstep case1-tags;
 * one control step (``ControlStep.step``, a new frame every 33rd call as at 30 Hz in 1 kHz) and
   one plant step (``Plant.advance`` in flight), against a fixed pure-Python workload timed here, so
   that the numbers of two machines compare.
@@ -34,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from frame_features import SIZES, whole_and_tracked  # noqa: E402
+from frame_features import SIZES, whole_and_tracked, whole_and_tracked_tags  # noqa: E402
 
 from companion.control_step import ControlStep, ImuSample  # noqa: E402
 from companion.vision import PointMeasurement  # noqa: E402
@@ -130,6 +132,23 @@ def frame_rows(count: int) -> list[tuple]:
     return rows
 
 
+def marker_rows(count: int, seconds: float) -> list[tuple]:
+    """case1-tags' AprilTags at 640x480: the companion's TagExtractor beside whole-image detection
+    and the blob extractor at the same size; the realistic render; lockstep case1-tags."""
+    whole, tracked, fallbacks, render = whole_and_tracked_tags(count)
+    _, _, _, _, blobs = whole_and_tracked(load_case(CASE1), 640, 480, count)
+    with tempfile.TemporaryDirectory() as out:
+        proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1-tags", "--json", "--no-progress",
+                               "--duration", str(seconds), "--out", out], capture_output=True, text=True, check=True)
+    run = json.loads(proc.stdout)
+    return [("tags, TagExtractor (tracked)", f"{tracked[0]:.2f} / {tracked[1]:.2f} ms", f"{fallbacks} whole-image fallbacks"),
+            ("tags, whole-image cv2.aruco (baseline)", f"{whole[0]:.2f} / {whole[1]:.2f} ms", ""),
+            ("discs, FeatureExtractor (tracked)", f"{blobs[0]:.2f} / {blobs[1]:.2f} ms", "case 1's discs at this size"),
+            ("the plant's realistic render", f"{render[0]:.1f} / {render[1]:.1f} ms", "lens, 5-pose blur, noise"),
+            (f"lockstep case1-tags, {seconds:g} s", f"{run['real_time_factor']:.2f}x real time",
+             f"converged {run['converged']}, {100 * run['final_position_error_m']:.1f} cm")]
+
+
 def step_rows(unit_us: float) -> list[tuple]:
     case = load_case(CASE1)
     control = ControlStep(companion_config_for(case))
@@ -174,6 +193,8 @@ def main() -> int:
           in_process_rows(30.0 if not quick else 10.0))
     table("frame -> features, median / p99 (rendered Case 1 descent, 2 px noise)",
           ("size", "tracked (extractor)", "whole image (baseline)", "x baseline"), frame_rows(100 if quick else 300))
+    table("fiducial markers at 640x480, median / p99 (case1-tags' descent from 3 m: lens, blur, noise, JPEG)",
+          ("piece", "time", "note"), marker_rows(100 if quick else 300, 10.0 if quick else 20.0))
     table("per-step cost", ("piece", "time per call", "x reference workload"), step_rows(unit))
     return 0
 

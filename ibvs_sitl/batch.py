@@ -36,7 +36,12 @@ CLAIMS = {
     "case6": "2 px image noise: the vehicle's vibrations are smaller than the image's",
     "case7": "same height, with noise: image trajectories almost straight lines",
     "case1-level": "(beyond the paper) level mode with d1 = 0.05 kg/m: converged <= 15 s, residual <= 1 cm",
+    "case1-clutter": "(beyond the paper) Case 1 over bright clutter under a passing cloud: converges as Case 1",
+    "case1-tags": "(beyond the paper) AprilTags through a real camera's lens, blur, noise, JPEG and a cloud: converges",
+    "case1-tags-level": "(beyond the paper) case1-tags flown by the level mode: converges",
 }
+REALISTIC_CAMERA = ("case1-clutter", "case1-tags", "case1-tags-level")
+"""The cases of a real camera's eyes the batch runs beside the paper's (docs/camera.md)."""
 
 
 def _run_one(case: Path, out: Path, duration_s: float | None, cpus: queue.Queue, control_rate_hz: float | None) -> dict:
@@ -160,6 +165,13 @@ def _judge(results: dict[str, dict]) -> dict[str, tuple[str, str, str]]:
         out["case1-level"] = (f"converged at {fmt_t(tl)}, residual {r['residual_p2p_m'] * 1000:.2f} mm p-p",
                               "match" if tl is not None and tl <= 15.0 and r["residual_p2p_m"] <= 0.01 else "no",
                               "converged within 15 s, residual p-p <= 1 cm")
+    for name in REALISTIC_CAMERA:
+        if name in tels:
+            r, tc = results[name], t(name)
+            ok = tc is not None and r["final_position_error_m"] <= 0.05 and not r["failsafe_events"]
+            out[name] = (f"converged at {fmt_t(tc)}, final error {r['final_position_error_m'] * 100:.1f} cm, frames used "
+                         f"{r['frames_used']}/{r['frames_published']}, failsafes: {', '.join(r['failsafe_events']) or 'none'}",
+                         "match" if ok else "no", "converged, final error <= 5 cm, no failsafe")
     for name, r in results.items():
         if "error" in r:
             out[name] = ("run failed: " + " / ".join(r["error"][-3:]), "no", "the run must finish")
@@ -226,10 +238,11 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
 
 def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: float | None = None,
               control_rate_hz: float | None = None) -> int:
-    """Run ``cases`` (default: Cases 1-7 and case1-level) ``jobs`` at a time, each pair of processes
+    """Run ``cases`` (default: Cases 1-7, case1-level and the realistic-camera cases) ``jobs`` at a time, each pair of processes
     on a CPU of its own while there are enough; write ``report``. Exit 0 if all ran."""
     shipped = configs_dir() / "cases"
-    paths = [Path(c) for c in cases] or [*sorted(shipped.glob("case[1-7].toml")), shipped / "case1-level.toml"]
+    paths = [Path(c) for c in cases] or [*sorted(shipped.glob("case[1-7].toml")), shipped / "case1-level.toml",
+                                         *(shipped / f"{name}.toml" for name in REALISTIC_CAMERA)]
     out.mkdir(parents=True, exist_ok=True)
     usable = sorted(os.sched_getaffinity(0))
     cpus: queue.Queue = queue.Queue()

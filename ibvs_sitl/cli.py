@@ -141,7 +141,7 @@ def _parser() -> argparse.ArgumentParser:
     loud.add_argument("-q", "--quiet", action="store_true", help="no progress output (the summary is still printed)")
     loud.add_argument("-v", "--verbose", action="store_true", help="the two processes log at DEBUG (their logs are in the run folder)")
     batch = sub.add_parser("batch", help="run cases in parallel and write a reproduction report")
-    batch.add_argument("cases", nargs="*", help="case names or files (default: the paper's Cases 1-7 and case1-level)")
+    batch.add_argument("cases", nargs="*", help="case names or files (default: the paper's Cases 1-7, case1-level, case1-clutter, case1-tags, case1-tags-level)")
     batch.add_argument("--jobs", type=int, default=2)
     batch.add_argument("--out", default="runs", help="folder for the runs (default: runs/)")
     batch.add_argument("--report", help="report file (default: <out>/reproduction.md)")
@@ -174,6 +174,10 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--jobs", type=int, dest="workers", help="worker processes (default: one per usable CPU)")
     sweep.add_argument("--out", default="runs", help="folder for the sweep folder (default: runs/)")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress output")
+    views = sub.add_parser("views", help="what the camera of each case sees from its start and goal, detections drawn (PNG)")
+    views.add_argument("cases", nargs="*", default=["case1-tags", "case1-clutter"],
+                       help="case names or files (default: case1-tags case1-clutter)")
+    views.add_argument("--out", default="docs/images", help="folder for the PNG files (default: docs/images)")
     init = sub.add_parser("init", help="copy the shipped configs into a folder to edit")
     init.add_argument("dir", help="folder to create")
     return parser
@@ -288,6 +292,13 @@ def main(argv: list[str] | None = None) -> int:
             return 0 if result["flat"] else 1
         if args.command == "sweep":
             return _sweep(args, parser)
+        if args.command == "views":
+            from ibvs_sitl.camera_views import camera_views
+
+            for name in args.cases:
+                for path in camera_views(load_case(resolve_case(name)), Path(args.out)):
+                    print(f"wrote {path}")
+            return 0
         if args.command == "batch":
             from ibvs_sitl.batch import run_batch
 

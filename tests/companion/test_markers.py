@@ -59,7 +59,7 @@ def test_tags_seen_through_the_lens_with_blur_noise_and_jpeg_give_the_markers_ce
     result = extractor.measure(_jpeg(image), 0)
     assert isinstance(result, PointMeasurement), result
     ideal = tags_case.camera.normalized(tags_case.landmarks.array, position, quat)
-    assert np.abs(result.points - ideal).max() * tags_case.camera.fx_px < 0.6  # px, at 21-64 px markers
+    assert np.abs(result.points - ideal).max() * tags_case.camera.fx_px < 0.45  # px, at 21-64 px markers
 
 
 def test_unknown_and_duplicate_ids_are_ignored_and_a_missing_marker_is_named(tags_case):

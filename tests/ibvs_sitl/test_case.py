@@ -70,6 +70,12 @@ def _write(tmp_path, text):
         ("[rotors]\nmin_thrust_n = 5.0\nmax_thrust_n = 1.0\n", r"\[rotors\].*min_thrust_n < max_thrust_n"),
         ("[landmarks]\npoints_m = [" + ", ".join(f"[{i * 1e-4:.4f}, {(i % 7) * 1e-3:.4f}, 0.0]" for i in range(5000)) + "]\n",
          r"\[landmarks\].*at most 64"),
+        ('[landmarks]\nmarker = "qr"\n', r"\[landmarks\].*unknown marker family 'qr'"),
+        ('[landmarks]\nmarker = "apriltag_36h11"\ntag_ids = [0, 1, 1, 2]\n', r"\[landmarks\].*distinct"),
+        ('[camera]\ndistortion = [0.1, 0.0]\n', r"\[camera\].*plumb_bob distortion takes 4 or 5"),
+        ("[render]\nexposure_s = 1.0\n", r"\[render\].*exposure_s"),
+        ("[render]\nshutter = 1.0\n", r"\[render\] unknown key"),
+        ('[frames]\nencoding = "ros2"\n', r"\[frames\] encoding of a case must be raw or jpeg"),
     ],
 )
 def test_bad_case_files_raise_config_error_naming_the_key(tmp_path, text, message):
@@ -115,3 +121,17 @@ def test_bad_plant_configs_raise_config_error_naming_the_key(tmp_path, text, mes
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
         load_plant_config(path)
+
+
+def test_a_case_sets_the_plants_camera_model_and_the_companion_follows_it():
+    from ibvs_sitl.run_configs import companion_config_for, plant_config_for
+
+    case = load_case(CASES / "case1-tags.toml")
+    plant, companion = plant_config_for(case), companion_config_for(case)
+    assert plant.render.exposure_s == 0.008 and plant.render.lighting_steps == ((8.0, 0.5),) and plant.render.auto_exposure
+    assert plant.render.landmark_radius_m == 0.05  # the SITL config's own value where the case is silent
+    assert plant.frames.encoding == "jpeg" and companion.zenoh.encoding == "jpeg"
+    assert companion.camera.distortion == plant.camera.distortion == (-0.20, 0.04, 0.0005, -0.0003, 0.0)
+    assert (companion.detection.method, companion.detection.family, companion.detection.ids) == ("tags", "apriltag_36h11", (0, 1, 2, 3))
+    plain = companion_config_for(load_case(CASES / "case1.toml"))
+    assert plain.detection.method == "blobs" and plain.zenoh.encoding == "raw"
