@@ -143,8 +143,10 @@ class TargetConfig:
 class ClockConfig:
     """``lockstep = true``: before answering a step, wait up to ``frame_wait_s`` (wall) for the frame
     its CAMERA_TRIGGER announced, so a lockstep SITL run is deterministic. ``frame_stamps``: the
-    camera stamps frames in the flight controller's clock (``fcu``, as sitl-plant does: the feature
-    age is IMU time - exposure) or in another clock (``receipt``: age from when the step saw it).
+    camera stamps frames in the flight controller's clock (``fcu``, as sitl-plant does by default:
+    the feature age is IMU time - exposure), on this computer's ``CLOCK_MONOTONIC`` (``companion``,
+    as a V4L2 driver does: placed on the FC's clock by TIMESYNC, :mod:`companion.clock_sync`), or
+    on a clock nobody can relate (``receipt``: age from when the step saw it).
     ``control_rate_hz``: setpoints at most this often (Hz, FC clock; ``inf``, the default: no cap,
     one per IMU sample at whatever rate the FC streams). A finite rate is also the rate the streams
     are asked at (unless ``[mavlink] stream_interval_us`` says otherwise); samples that come faster
@@ -152,12 +154,12 @@ class ClockConfig:
 
     lockstep: bool = False
     frame_wait_s: float = 0.5
-    frame_stamps: Literal["fcu", "receipt"] = "fcu"
+    frame_stamps: Literal["fcu", "companion", "receipt"] = "fcu"
     control_rate_hz: float = math.inf
 
     def __post_init__(self) -> None:
-        if self.frame_stamps not in ("fcu", "receipt"):
-            raise ValueError("frame_stamps must be fcu or receipt")
+        if self.frame_stamps not in ("fcu", "companion", "receipt"):
+            raise ValueError("frame_stamps must be fcu, companion or receipt")
         if not (1 <= self.control_rate_hz <= 10_000 or self.control_rate_hz == math.inf):
             raise ValueError("control_rate_hz must be 1-10000 Hz, or inf (no cap: every IMU sample)")
 

@@ -24,8 +24,10 @@ MAVLink-shaped command (:mod:`companion.setpoints`).
 
 The feature age is the IMU time minus the frame's exposure stamp
 (``clock.frame_stamps = "fcu"``: the camera stamps in the FC's clock, as
-``sitl-plant`` does) or minus the IMU time at which the step first saw the
-frame (``"receipt"``: a camera on another clock).
+``sitl-plant`` does by default; ``"companion"``: on this computer's monotonic clock, placed on
+the FC's by the TIMESYNC estimate :attr:`ControlStep.clock`, :mod:`companion.clock_sync`) or
+minus the IMU time at which the step first saw the frame (``"receipt"``: a camera on a clock
+nobody can relate).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from companion.clock_sync import ClockSync
 from companion.config import CompanionConfig
 from companion.controller import virtual_spring_control
 from ibvs_common.frames import floats, gravity_direction
@@ -129,6 +132,7 @@ class ControlStep:
         self._version_seen = 0
         self._rejected = False
         self._last_imu_us: int | None = None
+        self.clock = ClockSync()  # the FC's clock from ours: fed by the shell with TIMESYNC round trips
 
     @property
     def view_s(self) -> np.ndarray | None:
@@ -167,7 +171,15 @@ class ControlStep:
         return self.s_star + error, P
 
     def _take_frame(self, measurement: PointMeasurement, y: np.ndarray | None, now_us: int) -> tuple[FrameFeatures | None, tuple[str, str] | None]:
-        if self.config.clock.frame_stamps == "fcu" and measurement.stamp_ns // 1000 > now_us + _FUTURE_FRAME_US:
+        if self.config.clock.frame_stamps == "companion":
+            fc_stamp_ns = self.clock.to_fc(measurement.stamp_ns)
+            if fc_stamp_ns is None:
+                self._rejected = True
+                return None, ("no_clock_estimate", "frame on the companion's clock before any TIMESYNC answer: waiting "
+                                                   "for the FC's clock (frame_stamps = \"companion\")")
+            measurement = replace(measurement, stamp_ns=fc_stamp_ns)
+        on_fc_clock = self.config.clock.frame_stamps != "receipt"
+        if on_fc_clock and measurement.stamp_ns // 1000 > now_us + _FUTURE_FRAME_US:
             # its age would be negative, so it would count as fresh for good: a clock mix-up or a forgery
             self._rejected = True
             return None, ("frame_from_the_future", f"frame stamped {measurement.stamp_ns // 1000 - now_us} us ahead of "
@@ -183,7 +195,7 @@ class ControlStep:
         self._view = _View(s, P, measurement.stamp_ns // 1000, now_us)
         problem = None
         late_us = now_us - measurement.stamp_ns // 1000
-        if self.config.clock.frame_stamps == "fcu" and late_us > self.config.failsafe.stale_hold_s * 1e6:
+        if on_fc_clock and late_us > self.config.failsafe.stale_hold_s * 1e6:
             # used, but never fresh: the state machine waits (or holds) on it, so say why, once
             problem = ("frame_from_the_past", f"frame stamped {late_us // 1000} ms behind the FC's clock on arrival, more "
                                               f"than stale_hold_s = {self.config.failsafe.stale_hold_s:g} s: never fresh, "
@@ -204,7 +216,7 @@ class ControlStep:
     def _age_s(self, now_us: int) -> float | None:
         if self._view is None:
             return None
-        since = self._view.stamp_us if self.config.clock.frame_stamps == "fcu" else self._view.seen_us
+        since = self._view.seen_us if self.config.clock.frame_stamps == "receipt" else self._view.stamp_us
         return (now_us - since) * 1e-6
 
     # ---- the flight controller's events (times: wall s, monotonic) ------------------------------

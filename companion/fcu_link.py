@@ -61,6 +61,8 @@ ACCEL_RANGE_M_S2 = 16 * 9.81 * 2
 """+-32 g, twice the widest common accelerometer range."""
 _TIMESYNC_PLAUSIBLE_S = 60.0
 """A TIMESYNC answer more than this after its request is not an answer to ours (another clock)."""
+_TIMESYNC_PENDING = 16
+"""Requests remembered for their answers (one every 0.5 s: 8 s of them)."""
 REQUEST_OF_COMMAND = {mav.MAV_CMD_DO_SET_MODE: Request.OFFBOARD, mav.MAV_CMD_COMPONENT_ARM_DISARM: Request.ARM,
                       mav.MAV_CMD_NAV_LAND: Request.LAND}
 """Which of our requests a COMMAND_ACK answers."""
@@ -133,13 +135,23 @@ class LoopLatency:
 
 
 @dataclass(frozen=True)
+class ClockSample:
+    """One TIMESYNC round trip for the clock estimate (:mod:`companion.clock_sync`): sent at our
+    ``ts1_ns``, the FC's ``tc1_ns``, received at our ``t4_ns`` (ours: ``CLOCK_MONOTONIC``)."""
+
+    ts1_ns: int
+    tc1_ns: int
+    t4_ns: int
+
+
+@dataclass(frozen=True)
 class BadInput:
     """Something unusable arrived; ``reason`` says what (counted and logged once by the daemon)."""
 
     reason: str
 
 
-FcuEvent = Heartbeat | Attitude | ImuSample | FrameAnnounced | CommandAck | LoopLatency | BadInput
+FcuEvent = Heartbeat | Attitude | ImuSample | FrameAnnounced | CommandAck | LoopLatency | ClockSample | BadInput
 
 
 class FcuLink(Protocol):
@@ -175,6 +187,8 @@ class MavlinkFcuLink:
         self.stack_known = config.autopilot != "auto"
         self.signing = signing if signing is not None else signing_of(config.signing_key_file, config.signing_state_file,
                                                                       config.signing_unsigned, "companion")
+        self._timesync_sent: dict[int, int] = {}  # our ts1 (ns) -> the newest IMU stamp then (ns, FC clock)
+        self._answers: list[ClockSample] = []
         self.link = self._open()
 
     def _open(self):
@@ -221,8 +235,14 @@ class MavlinkFcuLink:
         self.link.mav.statustext_send(mav.MAV_SEVERITY_INFO, text[:50].encode())
 
     def send_timesync(self, fc_time_ns: int) -> None:
-        """A TIMESYNC request (tc1 = 0) stamped ``ts1`` = our newest IMU stamp (ns, FC clock)."""
-        self.link.mav.timesync_send(0, fc_time_ns)
+        """A TIMESYNC request (tc1 = 0) stamped ``ts1`` = our ``CLOCK_MONOTONIC`` (ns), remembered
+        with our newest IMU stamp ``fc_time_ns`` (ns, FC clock): its answer gives the loop latency
+        (the FC's time then minus that stamp) and a clock sample."""
+        ts1 = time.monotonic_ns()
+        self._timesync_sent[ts1] = fc_time_ns
+        while len(self._timesync_sent) > _TIMESYNC_PENDING:
+            self._timesync_sent.pop(next(iter(self._timesync_sent)))
+        self.link.mav.timesync_send(0, ts1)
 
     # ---- in -----------------------------------------------------------------------------
     def receive(self, timeout_s: float) -> list[FcuEvent]:
@@ -243,6 +263,9 @@ class MavlinkFcuLink:
                     event = BadInput(f"{msg.get_type()} unreadable: {type(exc).__name__}: {exc}")
                 if event is not None:
                     events.append(event)
+                if self._answers:  # a TIMESYNC answer is a latency and a clock sample
+                    events.extend(self._answers)
+                    self._answers.clear()
         except (OSError, ValueError) as exc:
             events.append(BadInput(f"link error: {exc}"))
         return events
@@ -277,7 +300,11 @@ class MavlinkFcuLink:
             if msg.tc1 == 0:  # the FC's own request: answered as MAVROS and MAVSDK answer it
                 self.link.mav.timesync_send(time.monotonic_ns(), msg.ts1)
                 return None
-            latency_s = (msg.tc1 - msg.ts1) * 1e-9
+            imu_ns = self._timesync_sent.pop(msg.ts1, None)
+            if imu_ns is None:  # not an answer to a request of ours (or a long-lost one)
+                return None
+            self._answers.append(ClockSample(int(msg.ts1), int(msg.tc1), time.monotonic_ns()))
+            latency_s = (msg.tc1 - imu_ns) * 1e-9
             return LoopLatency(latency_s) if 0.0 <= latency_s < _TIMESYNC_PLAUSIBLE_S else None
         if kind == "COMMAND_ACK" and msg.command in REQUEST_OF_COMMAND:
             return CommandAck(REQUEST_OF_COMMAND[msg.command], msg.result == mav.MAV_RESULT_ACCEPTED, int(msg.result))

@@ -12,7 +12,8 @@ on the wall clock) and the in-process run (``ibvs_sitl.closed_loop`` drives :met
   processed (at most ``clock.frame_wait_s`` once per frame);
 * the streams are asked for on the first heartbeat, and again when the FCU is heard but its IMU
   stream is silent (a restarted FCU forgets them);
-* TIMESYNC every 0.5 s stamped with the newest IMU stamp: the loop latency and its failsafe;
+* TIMESYNC every 0.5 s stamped with our monotonic clock and remembered with the newest IMU stamp:
+  the loop latency and its failsafe, and the FC's clock against ours (:mod:`companion.clock_sync`);
 * the FCU timeout, and reopening the link while it stays silent;
 * state changes logged and sent as STATUSTEXT; problems counted and logged once.
 
@@ -30,7 +31,7 @@ from typing import Callable
 from companion.config import CompanionConfig
 from companion.control_step import ControlStep, ImuSample, StepResult
 from companion.feature_store import FeatureStore
-from companion.fcu_link import Attitude, BadInput, CommandAck, FcuLink, FrameAnnounced, Heartbeat, LoopLatency
+from companion.fcu_link import Attitude, BadInput, ClockSample, CommandAck, FcuLink, FrameAnnounced, Heartbeat, LoopLatency
 from companion.supervisor import Request, State
 from ibvs_common.health import StatusFile
 from ibvs_common.logs import OnceLog, log_event, reason_key
@@ -103,6 +104,10 @@ class FcuShell:
             self.step.on_ack(event.request, event.accepted)
         elif isinstance(event, LoopLatency):
             self._on_latency(event.latency_s)
+        elif isinstance(event, ClockSample):
+            if not self.step.clock.add(event.ts1_ns, event.tc1_ns, event.t4_ns):
+                self.once("timesync_outlier", f"TIMESYNC round trip of {(event.t4_ns - event.ts1_ns) / 1e6:.1f} ms left out "
+                                              "of the clock estimate (far longer than the usual)")
         elif isinstance(event, BadInput):
             self.once(reason_key(event.reason, "bad_fcu_input_"), event.reason)
 
@@ -215,7 +220,7 @@ class FcuShell:
                 self.tick(link, now)
                 if self.status.due():
                     self.status.update(state=self.step.state.value, setpoints_sent=self.setpoints_sent,
-                                       frame_age_ms=self._frame_age_ms())
+                                       frame_age_ms=self._frame_age_ms(), **self._clock_fields())
                 for event in link.receive(_RECEIVE_WAIT_S):
                     try:
                         self.handle(link, event, time.monotonic())
@@ -230,6 +235,15 @@ class FcuShell:
         age = self.step.feature_age_s
         return "none" if age is None else round(age * 1e3, 1)
 
+    def _clock_fields(self) -> dict:
+        """The FC's clock as TIMESYNC measures it (after the first answer): FC minus our
+        ``CLOCK_MONOTONIC`` (s), its drift against ours (ppm) and the median round trip (ms)."""
+        clock = self.step.clock
+        if not clock.ready:
+            return {}
+        return dict(fc_clock_offset_s=round(clock.offset_ns * 1e-9, 6), fc_clock_drift_ppm=round(clock.drift_ppm, 2),
+                    timesync_round_trip_ms=round(clock.round_trip_ns * 1e-6, 3))
+
     def report_fields(self) -> dict:
         """The counters of the status log line."""
         thrust, torque = self.step.saturations
@@ -237,5 +251,5 @@ class FcuShell:
                     **dict(self.step.counts), **{f"bad_{k}": v for k, v in self.once.counts.items()},
                     thrust_saturations=thrust, torque_saturations=torque,
                     loop_latency_s="unknown" if self.loop_latency_s is None else round(self.loop_latency_s, 4),
-                    frame_age_ms=self._frame_age_ms(),
+                    frame_age_ms=self._frame_age_ms(), **self._clock_fields(),
                     repeated_imu_samples=self.repeated_samples, skipped_imu_samples=self.skipped_samples)

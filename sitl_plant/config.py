@@ -70,12 +70,17 @@ class GcsTelemetry(Telemetry):
 class Clock:
     """``lockstep`` or ``realtime``; physics/control step (s, whole ms); the longest lockstep wait
     for a setpoint (s, wall) and what follows one longer: ``realtime`` pacing until answers resume,
-    or ``end`` the run (exit code 4, the reason logged and sent as a STATUSTEXT and plant event)."""
+    or ``end`` the run (exit code 4, the reason logged and sent as a STATUSTEXT and plant event).
+    The flight controller's clock (every MAVLink stamp, TIMESYNC, CAMERA_TRIGGER and frames
+    stamped ``fcu``) reads ``fc_offset_s + (1 + fc_drift_ppm 1e-6) t`` at sim time ``t``: a
+    flight controller booted long before, whose crystal runs fast or slow (0, 0: sim time)."""
 
     mode: Literal["lockstep", "realtime"] = "realtime"
     step_s: float = 0.001
     lockstep_timeout_s: float = 0.1
     lockstep_timeout_action: Literal["realtime", "end"] = "realtime"
+    fc_offset_s: float = 0.0
+    fc_drift_ppm: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("lockstep", "realtime"):
@@ -87,6 +92,8 @@ class Clock:
             raise ValueError("lockstep_timeout_s must be in (0, 60] s")
         if self.lockstep_timeout_action not in ("realtime", "end"):
             raise ValueError("lockstep_timeout_action must be 'realtime' or 'end'")
+        if not (0 <= self.fc_offset_s <= 1e6 and abs(self.fc_drift_ppm) <= 1000):
+            raise ValueError("fc_offset_s must be in 0-1e6 s (time_boot_ms is 32 bits) and fc_drift_ppm within +-1000")
 
 
 @dataclass(frozen=True)
@@ -94,10 +101,14 @@ class FrameOutput:
     """How frames go out: ``raw`` or ``jpeg`` on ``<ns>/camera/image``, or ``ros2``: the ROS 2
     topic ``ros2_topic`` over rmw_zenoh as ``ros2_format`` (an Image encoding such as mono8 or
     rgb8, or jpeg / png: a CompressedImage on ``<ros2_topic>/compressed``), with its
-    ``camera_info`` (see ibvs_common.camera_stream)."""
+    ``camera_info`` (see ibvs_common.camera_stream). ``stamps``: each frame's exposure time on the
+    flight controller's clock (``fcu``), or on this computer's ``CLOCK_MONOTONIC`` when the frame
+    is taken (``monotonic``, as a camera driver on the companion computer stamps it; the realtime
+    clock only)."""
 
     encoding: Literal["raw", "jpeg", "ros2"] = "raw"
     jpeg_quality: int = 95
+    stamps: Literal["fcu", "monotonic"] = "fcu"
     ros2_topic: str = "/camera/image_raw"
     ros2_format: str = "mono8"
     ros2_domain_id: int = 0
@@ -106,6 +117,8 @@ class FrameOutput:
         check_stream_settings(self.encoding, self.ros2_domain_id, self.ros2_format)
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError("jpeg_quality must be in 1-100")
+        if self.stamps not in ("fcu", "monotonic"):
+            raise ValueError("stamps must be fcu or monotonic")
         self.stream("ibvs")  # a bad topic name is a config error
 
     def stream(self, namespace: str) -> CameraStream:
@@ -229,6 +242,9 @@ def load_plant_config(path: str | Path | None, case_path: str | Path | None = No
         raise ConfigError(f"{path}: unknown table(s) {unknown}; allowed: {sorted(_TABLES)}")
     values = {name: build(cls, data[name], name) for name, cls in _TABLES.items() if name in data}
     config = PlantConfig(**values)
+    if config.frames.stamps == "monotonic" and config.clock.mode == "lockstep":
+        raise ConfigError(f"{path}: [frames] stamps = \"monotonic\" needs [clock] mode = \"realtime\" (in lockstep the wall "
+                          "clock does not follow sim time)")
     if case_path:
         case = load_toml_with_base(case_path, "case")
         return with_world(config, World.from_case(case), World.scenario_of_case(case))

@@ -78,6 +78,7 @@ class MavlinkServer:
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
         self.answered_step: int | None = None  # newest step whose setpoint arrived
         self.forwarded = 0
+        self.into_step_ns = lambda: 0  # wall time since the current step began (ns; the realtime clock's)
 
     def close(self) -> None:
         for link in self.links:
@@ -201,11 +202,11 @@ class MavlinkServer:
     def _on_set_attitude_target(self, link, msg) -> None:
         sp = commands.attitude_target(self.personality, msg.type_mask, msg.q,
                                       (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
-        self._accept_setpoint(sp, stamp_step=msg.time_boot_ms / (self.plant.step_s * 1e3))
+        self._accept_setpoint(sp, stamp_step=self.plant.step_of_fc_ms(msg.time_boot_ms))
 
     def _on_set_actuator_control_target(self, link, msg) -> None:
         self._accept_setpoint(commands.actuator_controls(msg.group_mlx, msg.controls),
-                              stamp_step=msg.time_usec / (self.plant.step_s * 1e6))
+                              stamp_step=self.plant.step_of_fc_us(msg.time_usec))
 
     def _accept_setpoint(self, sp, stamp_step: float) -> None:
         if isinstance(sp, str):
@@ -264,8 +265,10 @@ class MavlinkServer:
         link.streams.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
 
     def _on_timesync(self, link, msg) -> None:
+        """Answer a request with the FC's clock now: the current step's time, plus (realtime) how
+        far into the step the wall clock is, as a flight controller's clock runs between its loops."""
         if msg.tc1 == 0:
-            link.conn.mav.timesync_send(self.plant.time_us * 1000, msg.ts1)
+            link.conn.mav.timesync_send(self.plant.fc_time_us * 1000 + self.into_step_ns(), msg.ts1)
 
     # ---- parameters ---------------------------------------------------------------
     def _send_param(self, link, index: int) -> None:

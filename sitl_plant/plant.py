@@ -12,6 +12,7 @@ from 0 in both cases.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -42,6 +43,7 @@ class Plant:
     def __init__(self, config: PlantConfig):
         self.config = config
         self.step_s = config.clock.step_s
+        self._fc_clock_moved = bool(config.clock.fc_offset_s or config.clock.fc_drift_ppm)
         self.k = 0
         self.fc = FlightController(params=config.flight_controller)
         r = config.rotors
@@ -115,6 +117,34 @@ class Plant:
     def time_ms(self) -> int:
         return int(round(self.k * self.step_s * 1e3))
 
+    @property
+    def fc_time_us(self) -> int:
+        """The flight controller's clock now (us): ``[clock] fc_offset_s`` and ``fc_drift_ppm``
+        applied to sim time (sim time itself when both are 0)."""
+        if not self._fc_clock_moved:
+            return self.time_us
+        c = self.config.clock
+        return int(round(c.fc_offset_s * 1e6 + self.k * self.step_s * 1e6 * (1 + c.fc_drift_ppm * 1e-6)))
+
+    @property
+    def fc_time_ms(self) -> int:
+        """The flight controller's clock now (ms, ``time_boot_ms``)."""
+        return self.time_ms if not self._fc_clock_moved else self.fc_time_us // 1000
+
+    def step_of_fc_us(self, fc_us: float) -> float:
+        """The (fractional) step at which the flight controller's clock read ``fc_us`` (us)."""
+        if not self._fc_clock_moved:
+            return fc_us / (self.step_s * 1e6)
+        c = self.config.clock
+        return (fc_us - c.fc_offset_s * 1e6) / (1 + c.fc_drift_ppm * 1e-6) / (self.step_s * 1e6)
+
+    def step_of_fc_ms(self, fc_ms: int) -> float:
+        """The step whose ``time_boot_ms`` was ``fc_ms``: the first whose clock reached it (a
+        millisecond stamp is its step's clock rounded down)."""
+        if not self._fc_clock_moved:
+            return fc_ms / (self.step_s * 1e3)
+        return math.ceil(self.step_of_fc_us(fc_ms * 1e3) - 1e-6)
+
     def _rest_specific_force(self) -> np.ndarray:
         return -self.config.vehicle.gravity_m_s2 * gravity_direction(self.state.quat)
 
@@ -147,7 +177,7 @@ class Plant:
             self.frame_seq += 1
             if exposure is not None:
                 exposure.meter(img)
-        return Frame(img, stamp_ns=self.time_us * 1000, seq=seq)
+        return Frame(img, stamp_ns=self.fc_time_us * 1000, seq=seq)
 
     def setpoints_matter(self) -> bool:
         """Whether an offboard setpoint can move the vehicle now or later in this flight: not while

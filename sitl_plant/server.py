@@ -44,6 +44,7 @@ configuration, 3 a port or endpoint could not be opened, 4 a lockstep wait past
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import select
 import sys
@@ -96,6 +97,10 @@ class RealtimePacer:
     def __init__(self, server: MavlinkServer, step_s: float, stop: StopFlag, idle=lambda: None):
         self.server, self.step_s, self.stop, self.idle = server, step_s, stop, idle
         self.anchor = time.perf_counter()
+
+    def into_step_ns(self, k: int) -> int:
+        """Wall time since step ``k`` began (ns, 0 to one step)."""
+        return int(min(max(time.perf_counter() - (self.anchor + k * self.step_s), 0.0), self.step_s) * 1e9)
 
     def wait_step(self, k: int, republish) -> None:
         deadline = self.anchor + (k + 1) * self.step_s
@@ -227,6 +232,7 @@ class MavlinkBackend:
                                        timeout_action=config.clock.lockstep_timeout_action, say=self._say)
         else:
             self.pacer = RealtimePacer(self.server, plant.step_s, stop, report)
+            self.server.into_step_ns = lambda: self.pacer.into_step_ns(plant.k)
         m = config.mavlink
         return f"autopilot={m.autopilot} clock={config.clock.mode} mavlink={','.join(m.urls)} gcs={','.join(m.gcs_urls) or 'none'}"
 
@@ -243,14 +249,16 @@ class MavlinkBackend:
     def run_once(self) -> None:
         """One physics step: the frame and telemetry due, the pacer's wait (handling input), the step."""
         plant, server, camera = self.plant, self.server, self.camera
+        taken_ns = time.monotonic_ns()  # the exposure on this computer's clock, for frames stamped "monotonic"
         frame = plant.render() if plant.frame_due() else None
+        monotonic_stamps = plant.config.frames.stamps == "monotonic"
 
         def publish(repeat: int = 0, frame=frame, k=plant.k):
             if frame is not None:
                 if repeat:  # the same step again, its frame with fresh noise
                     frame = plant.render(repeat)
-                camera.publish_frame(frame)
-                server.camera_trigger(plant.time_us, frame.seq)
+                camera.publish_frame(frame if not monotonic_stamps else dataclasses.replace(frame, stamp_ns=taken_ns))
+                server.camera_trigger(plant.fc_time_us, frame.seq)
             server.send_step()
             if k % self.truth_every == 0:
                 camera.publish_truth(plant)

@@ -67,10 +67,10 @@ class StepTelemetry:
         return "heartbeat_send", (mav.MAV_TYPE_QUADROTOR, me.autopilot, base, me.custom_mode[fc.mode], state)
 
     def _system_time(self):
-        return "system_time_send", (int(time.time() * 1e6), self.plant.time_ms)
+        return "system_time_send", (int(time.time() * 1e6), self.plant.fc_time_ms)
 
     def _timesync(self):
-        return "timesync_send", (0, self.plant.time_us * 1000)
+        return "timesync_send", (0, self.plant.fc_time_us * 1000)
 
     def _sys_status(self):
         present = _SENSORS | mav.MAV_SYS_STATUS_PREARM_CHECK
@@ -85,16 +85,16 @@ class StepTelemetry:
 
     def _attitude(self):
         rates, q_ned = self._rates_and_attitude()
-        return "attitude_send", (self.plant.time_ms, *euler_ned_frd(q_ned), *rates)
+        return "attitude_send", (self.plant.fc_time_ms, *euler_ned_frd(q_ned), *rates)
 
     def _attitude_quaternion(self):
         rates, q_ned = self._rates_and_attitude()
-        return "attitude_quaternion_send", (self.plant.time_ms, *q_ned, *rates)
+        return "attitude_quaternion_send", (self.plant.fc_time_ms, *q_ned, *rates)
 
     def _highres_imu(self):
         rates, _ = self._rates_and_attitude()
         accel = flu_to_frd(self.plant.imu_sample.accel_m_s2)
-        return "highres_imu_send", (self.plant.time_us, *accel, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0, 20.0, 0b111111)
+        return "highres_imu_send", (self.plant.fc_time_us, *accel, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0, 20.0, 0b111111)
 
     def _ned(self):
         s = self.plant.state
@@ -107,23 +107,23 @@ class StepTelemetry:
 
     def _local_position_ned(self):
         pos, vel = self._ned()
-        return "local_position_ned_send", (self.plant.time_ms, *pos, *vel)
+        return "local_position_ned_send", (self.plant.fc_time_ms, *pos, *vel)
 
     def _global_position_int(self):
         pos, vel = self._ned()
         heading_cdeg = round(math.degrees(math.pi / 2 - yaw_of(self.plant.state.quat)) % 360.0 * 100) % 36000
         lat, lon, alt_mm = self._geodetic()
         v_cm = [round(v * 100) for v in vel]
-        return "global_position_int_send", (self.plant.time_ms, lat, lon, alt_mm, round(-pos[2] * 1000), *v_cm, heading_cdeg)
+        return "global_position_int_send", (self.plant.fc_time_ms, lat, lon, alt_mm, round(-pos[2] * 1000), *v_cm, heading_cdeg)
 
     def _gps_raw_int(self):
         _, vel = self._ned()
         lat, lon, alt_mm = self._geodetic()
         speed_cm = round(math.hypot(vel[0], vel[1]) * 100)
         course = round(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100) % 36000 if speed_cm else 65535
-        return "gps_raw_int_send", (self.plant.time_us, mav.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 80, 120, speed_cm, course, 12)
+        return "gps_raw_int_send", (self.plant.fc_time_us, mav.GPS_FIX_TYPE_3D_FIX, lat, lon, alt_mm, 80, 120, speed_cm, course, 12)
 
     def _home_position(self):
         g = self.plant.config.gps
         return "home_position_send", (round(g.origin_lat_deg * 1e7), round(g.origin_lon_deg * 1e7), round(g.origin_alt_m * 1e3),
-                                      0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.plant.time_us)
+                                      0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.plant.fc_time_us)

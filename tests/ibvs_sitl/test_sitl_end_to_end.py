@@ -48,12 +48,12 @@ def test_case1_torque_mode_converges_and_matches_rates_mode(rates_run):
 
 
 @pytest.mark.parametrize("companion_flags, plant_flags", [
-    (("--encoding", "jpeg"), ("--frame-encoding", "jpeg")),
     # a ROS 2 camera over rmw_zenoh: sensor_msgs/Image rgb8, and image_transport's compressed JPEG
+    # (this project's JPEG frames fly case1-tags: test_case1_over_apriltags_through_a_real_cameras_eyes_converges)
     (("--ros2-topic", "/camera/image_raw"), ("--frame-encoding", "ros2", "--ros2-format", "rgb8")),
     (("--ros2-topic", "/camera/image_raw/compressed"), ("--frame-encoding", "ros2", "--ros2-format", "jpeg")),
-], ids=["jpeg", "ros2-rgb8", "ros2-compressed"])
-def test_case1_with_jpeg_and_ros2_frames(companion_flags, plant_flags):
+], ids=["ros2-rgb8", "ros2-compressed"])
+def test_case1_with_ros2_frames(companion_flags, plant_flags):
     _assert_case1_converged(_fly(companion_flags, plant_flags))
 
 
