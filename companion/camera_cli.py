@@ -10,7 +10,8 @@ The intrinsics and lens distortion come from ``--calibration`` (OpenCV or ROS YA
 :mod:`companion.calibration`); the companion undistorts the landmark points with them. Without a
 calibration no intrinsics are published and the companion uses its own ``[camera]`` table.
 
-Stamps are nanoseconds since ``ibvs-camera`` started, on the monotonic clock at capture.
+Stamps are this computer's ``CLOCK_MONOTONIC`` at capture (ns), as V4L2 stamps: the companion
+places them on the flight controller's clock with ``[clock] frame_stamps = "companion"``.
 Files and folders are paced at ``--fps`` (default: the file's rate, 30 for a folder; 0 = as fast as
 read), devices at their own rate. Exit codes: 0 the source ended or ``--count`` frames went out,
 or stopped by SIGINT/SIGTERM; 2 bad arguments or calibration; 3 the source or Zenoh could not be
@@ -133,12 +134,11 @@ def main(argv: list[str] | None = None) -> int:
             image_pub, info_pub = session.declare_publisher(stream.image), session.declare_publisher(stream.info)
         log_event(log, "start", source=args.source, kind=source.kind, image=stream.image, encoding=stream.encoding,
                   calibration=args.calibration or "none", period_s=round(period_s, 4))
-        start_ns = time.monotonic_ns()
         next_s = time.monotonic()
         for raw in source.frames():
             if stop.requested or (args.count and sent >= args.count):
                 break
-            stamp_ns = time.monotonic_ns() - start_ns
+            stamp_ns = time.monotonic_ns()
             image = _eight_bit(raw)
             if info is not None and image.shape[:2] != (info.height, info.width):
                 once("size_mismatch", f"frames are {image.shape[1]}x{image.shape[0]} px, the calibration is for "
