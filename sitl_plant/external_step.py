@@ -4,7 +4,9 @@ pose at its rate, and the plant's events."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import time
 
 from sitl_plant.plant import Plant
 from sitl_plant.step_record import step_row
@@ -16,7 +18,11 @@ def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: in
     """Advance ``plant`` one step under ``thrust_n`` (N, +z body) and ``torque_nm`` (N m, FLU);
     ``camera`` is the process's :class:`sitl_plant.camera_publisher.CameraPublisher`."""
     if plant.frame_due():
-        camera.publish_frame(plant.render())
+        taken_ns = time.monotonic_ns()  # for frames stamped as a camera driver on the companion stamps them
+        frame = plant.render()
+        if plant.config.frames.stamps == "monotonic":
+            frame = dataclasses.replace(frame, stamp_ns=taken_ns)
+        camera.publish_frame(frame)
     began_s, state = plant.time_s, plant.state
     plant.advance_external(thrust_n, torque_nm)
     camera.record_step(step_row(began_s, state, plant), truth_every)
