@@ -67,8 +67,11 @@ def format_table(summary: dict) -> str:
 
 
 def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool,
-                control_rate_hz: float | None = None, output_mode: str | None = None) -> tuple[dict, Path]:
+                control_rate_hz: float | None = None, output_mode: str | None = None,
+                paper_conditions: bool = False) -> tuple[dict, Path]:
     case = load_case(case_path)
+    if paper_conditions:
+        output_mode = "torque"
     if output_mode is not None:
         case = with_output(case, output_mode)
     if control_rate_hz is not None:
@@ -81,13 +84,14 @@ def _in_process(case_path: str, duration: float | None, out_root: Path, show: bo
     def progress(sim_time_s: float) -> None:
         bar.update(sim_time_s, rtf=sim_time_s / max(time.perf_counter() - started, 1e-9))
 
-    run = simulate(case, progress)
+    run = simulate(case, progress, paper_conditions=paper_conditions)
     bar.update(case.info.duration_s)
     bar.close()
-    summary = summarize(run, case.info.name, time.perf_counter() - started, "in-process", case.controller_mode,
+    kind = "paper-conditions" if paper_conditions else "in-process"
+    summary = summarize(run, case.info.name, time.perf_counter() - started, kind, case.controller_mode,
                         case.timing.setpoint_rate_hz)
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%S%fZ")
-    return summary, write_run_folder(case, run, summary, out_root / f"{case.info.name}-in-process-{stamp}")
+    return summary, write_run_folder(case, run, summary, out_root / f"{case.info.name}-{kind}-{stamp}")
 
 
 def _sitl(case_path: str, options: SitlOptions, out_root: Path, show: bool) -> tuple[dict, Path]:
@@ -118,6 +122,9 @@ def _parser() -> argparse.ArgumentParser:
                           "for its setpoint, instead of pacing by the wall clock until answers resume")
     run.add_argument("--zenoh-router", action="store_true", help="Zenoh star around a router instead of peer to peer")
     run.add_argument("--in-process", action="store_true", help="plant and controller in one process, no I/O")
+    run.add_argument("--paper-conditions", action="store_true",
+                     help="in process, as the paper simulates: torque at 1 kHz, the landmarks' ideal projections with no "
+                          "field-of-view limit (docs/reproduction.md)")
     run.add_argument("--fail-unconverged", action="store_true",
                      help="exit 4 if the run did not converge (default: exit 0 whatever the summary says)")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
@@ -309,8 +316,11 @@ def main(argv: list[str] | None = None) -> int:
         show = not (args.no_progress or args.quiet or args.json)
         case_path = str(resolve_case(args.case))
         load_case(case_path)
-        if args.in_process:
-            summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate, args.output_mode)
+        if args.paper_conditions and args.output_mode == "rates":
+            parser.error("--paper-conditions flies torque at 1 kHz, not --output-mode rates")
+        if args.in_process or args.paper_conditions:
+            summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate, args.output_mode,
+                                          args.paper_conditions)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),

@@ -39,7 +39,11 @@ from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.trajectory import Trajectory
 from sitl_plant.plant import Plant
 
-__all__ = ["InProcessRun", "simulate"]
+__all__ = ["InProcessRun", "simulate", "PAPER_CONDITIONS"]
+
+PAPER_CONDITIONS = ("torque setpoints at the physics rate (1 kHz), the landmarks' ideal projections with no field-of-view "
+                    "limit (so never lost), the case's own image noise only, rotors unlimited as the cases have them")
+"""What ``paper_conditions`` means: the paper's own simulation, as far as it says."""
 
 log = logging.getLogger("ibvs_sitl.closed_loop")
 log.setLevel(logging.ERROR)  # the simulated camera's counted problems (a landmark out of view) are in the
@@ -52,8 +56,11 @@ _TICK_EVERY_S = 0.01
 class InProcessRun:
     """One in-process flight: :meth:`advance` steps the plant and the companion one physics step."""
 
-    def __init__(self, case: Case, companion: CompanionConfig | None = None):
+    def __init__(self, case: Case, companion: CompanionConfig | None = None, field_of_view: bool = True):
+        """``field_of_view = False``: the paper's projections, never out of view (a point behind
+        the camera still is)."""
         self.case = case
+        self.field_of_view = field_of_view
         self.plant = Plant(plant_config_for(case))
         config = companion or companion_config_for(case)
         self.store = FeatureStore(OnceLog(log))
@@ -73,7 +80,8 @@ class InProcessRun:
         stamp_ns = p.time_us * 1000
         pixels = case.camera.observe(case.landmarks.array, p.state.position_m, p.state.quat, case.sensing.noise_px, self._rng)
         self.frames_taken += 1
-        if np.all(case.camera.in_view(pixels)):
+        seen = case.camera.in_view(pixels) if self.field_of_view else np.isfinite(pixels).all(axis=1)
+        if np.all(seen):
             self.store.put(PointMeasurement(case.camera.to_normalized(pixels), stamp_ns))
         else:
             self.frames_dropped += 1
@@ -97,13 +105,18 @@ class InProcessRun:
 
 
 def simulate(case: Case, progress: Callable[[float], None] | None = None, output_mode: str | None = None,
-             camera_stall: tuple[float, float] | None = None, companion: CompanionConfig | None = None) -> Trajectory:
+             camera_stall: tuple[float, float] | None = None, companion: CompanionConfig | None = None,
+             paper_conditions: bool = False) -> Trajectory:
     """Run ``case`` for its duration after the release; ``progress(sim_time_s)`` about once per sim second.
 
     ``output_mode``: ``rates`` or ``torque`` instead of the case's; ``camera_stall = (start,
     length)`` (s, the start after the release): no frames for that long, as the plant's
-    ``SIM_CAM_STALL_S`` does; ``companion``: its config instead of the case's."""
-    run = InProcessRun(case if output_mode is None else with_output(case, output_mode), companion)
+    ``SIM_CAM_STALL_S`` does; ``companion``: its config instead of the case's;
+    ``paper_conditions``: the paper's simulation (:data:`PAPER_CONDITIONS`)."""
+    if paper_conditions:
+        output_mode = "torque"
+    run = InProcessRun(case if output_mode is None else with_output(case, output_mode), companion,
+                       field_of_view=not paper_conditions)
     case, plant, shell = run.case, run.plant, run.shell
     stall_start_us = None if camera_stall is None else int(round(camera_stall[0] * 1e6))
     rec = {k: [] for k in ("t", "p", "q", "s", "thrust", "torque", "sat")}
