@@ -1,0 +1,116 @@
+"""Two questions about the paper's Section 6, answered in its own conditions (in process, torque at
+1 kHz, ideal projections: :data:`~ibvs_sitl.closed_loop.PAPER_CONDITIONS`).
+
+* :func:`damping_readings`: Table 2's damping column, as our copy of the text prints it ("(100,
+  0.5)" for Case 1, "(10.0, 0.5)" for Case 2), against the reading the cases use (d1 = 10 and 1):
+  which reproduces the paper's "converge around 15 s" and Case 2's slower, under-damped motion.
+* :func:`case1_residual`: what Case 1's 3.6 cm "residual" over the last 10 s is made of: the
+  same run longer, with images every 1 ms instead of 33 ms, and the attitude's vibration.
+* :func:`case7_noise`: Case 7's image paths against the image noise: at 5.5 m the four points
+  span ~12 px, and 2 px of noise on each is a sixth of that.
+
+``python -m ibvs_sitl.paper_studies`` prints both tables (~1 min).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+
+import numpy as np
+
+from ibvs_sitl.case import Case, load_case
+from ibvs_sitl.closed_loop import simulate
+from ibvs_sitl.metrics import convergence_time, residual_p2p
+from ibvs_sitl.shipped import configs_dir
+from ibvs_sitl.trajectory import Trajectory
+
+__all__ = ["damping_readings", "case1_residual", "case7_noise", "lateral_overshoots"]
+
+
+def _case(name: str) -> Case:
+    return load_case(configs_dir() / "cases" / f"{name}.toml")
+
+
+def _with(case: Case, d1: float | None = None, image_period_s: float | None = None, duration_s: float | None = None) -> Case:
+    if d1 is not None:
+        case = dc.replace(case, vehicle=dc.replace(case.vehicle, d1_kg_m=d1))
+    if image_period_s is not None:
+        case = dc.replace(case, sensing=dc.replace(case.sensing, image_period_s=image_period_s))
+    if duration_s is not None:
+        case = dc.replace(case, info=dc.replace(case.info, duration_s=duration_s))
+    return case
+
+
+def lateral_overshoots(run: Trajectory) -> int:
+    """Sign changes of the x and y position errors larger than 1 cm."""
+    count = 0
+    for axis in (0, 1):
+        err = run.position_m[:, axis] - run.goal_position_m[axis]
+        signs = np.sign(err[np.abs(err) > 0.01])
+        count += int(np.sum(signs[1:] != signs[:-1]))
+    return count
+
+
+def _error_at(run: Trajectory, t_s: float) -> float:
+    i = min(int(np.searchsorted(run.time_s, t_s)), len(run.time_s) - 1)
+    return float(np.linalg.norm(run.position_m[i] - run.goal_position_m))
+
+
+def _torque_pp(run: Trajectory, window_s: float = 10.0) -> float:
+    last = run.time_s >= run.time_s[-1] - window_s
+    return float(np.ptp(run.torque_nm[last, :2], axis=0).max())
+
+
+def damping_readings() -> str:
+    """The markdown table of both readings of Table 2's damping, Cases 1 and 2."""
+    rows = ["| reading | case | d1 (kg/m) | converged at | error at 15 s | final error (30 s) | lateral overshoots |",
+            "|---|---|---|---|---|---|---|"]
+    for reading, d1s in (("the cases' (a decimal point lost)", {"case1": 10.0, "case2": 1.0}),
+                         ("as printed", {"case1": 100.0, "case2": 10.0})):
+        for name, d1 in d1s.items():
+            run = simulate(_with(_case(name), d1=d1), paper_conditions=True)
+            t = convergence_time(run)
+            rows.append(f"| {reading} | {name} | {d1:g} | {'not converged' if t is None else f'{t:.1f} s'} | "
+                        f"{_error_at(run, 15.0) * 100:.1f} cm | {_error_at(run, run.time_s[-1]) * 100:.1f} cm | {lateral_overshoots(run)} |")
+    return "\n".join(rows)
+
+
+def case1_residual() -> str:
+    """The markdown table of Case 1's residual, taken apart."""
+    rows = ["| Case 1, paper conditions | error at 20 / 25 / 30 s | position p-p, last 10 s | roll/pitch torque p-p, last 10 s |",
+            "|---|---|---|---|"]
+    for label, case in (("as the case is (30 s, 33 ms images)", _case("case1")),
+                        ("images every 1 ms", _with(_case("case1"), image_period_s=0.001)),
+                        ("flown for 60 s", _with(_case("case1"), duration_s=60.0)),
+                        ("Case 3 (gamma = 0), for comparison", _case("case3"))):
+        run = simulate(case, paper_conditions=True)
+        errors = " / ".join(f"{_error_at(run, t) * 100:.2f}" for t in (20.0, 25.0, 30.0))
+        rows.append(f"| {label} | {errors} cm | {residual_p2p(run) * 100:.2f} cm | {_torque_pp(run) * 1000:.1f} mN m |")
+    return "\n".join(rows)
+
+
+def case7_noise() -> str:
+    """The markdown table of Case 7 at 0, 0.5 and 2 px of point noise."""
+    from ibvs_sitl.batch import judge
+
+    rows = ["| Case 7, paper conditions | image paths (0.5 s average): largest deviation / chord | converged at | final error |",
+            "|---|---|---|---|"]
+    for noise in (0.0, 0.5, 2.0):
+        case = _case("case7")
+        run = simulate(dc.replace(case, sensing=dc.replace(case.sensing, noise_px=noise)), paper_conditions=True)
+        summary = {"converged": convergence_time(run) is not None, "convergence_time_s": convergence_time(run),
+                   "failsafe_events": []}
+        measured = judge({"case7": summary}, {"case7": {f.name: getattr(run, f.name) for f in dc.fields(run)}})["case7"][0]
+        t = convergence_time(run)
+        rows.append(f"| {noise:g} px{' (the case)' if noise == case.sensing.noise_px else ''} | "
+                    f"{measured.split('deviate at most ')[1].split(' of')[0]} | {'not converged' if t is None else f'{t:.1f} s'} | "
+                    f"{_error_at(run, run.time_s[-1]) * 100:.1f} cm |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(damping_readings())
+    print()
+    print(case1_residual())
+    print()
+    print(case7_noise())
