@@ -10,8 +10,6 @@ undistorts with. The map is made once (~0.3 s for 640 x 480).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
@@ -37,13 +35,9 @@ def distorted_pixels(camera: PinholeCamera, normalized: np.ndarray) -> np.ndarra
     return out.reshape(-1, 2)
 
 
-@dataclass(frozen=True)
-class _Canvas(CameraIntrinsics):
-    """The ideal pinhole picture the lens map samples."""
-
-
 class Lens:
-    """The distortion map of ``camera`` (``camera.distortion`` not empty)."""
+    """The distortion map of ``camera`` (``camera.distortion`` not empty); :attr:`canvas` is the
+    ideal pinhole picture it samples (same focal lengths, grown where the lens sees past the view)."""
 
     def __init__(self, camera: PinholeCamera):
         w, h = camera.width_px, camera.height_px
@@ -57,7 +51,7 @@ class Lens:
         top = float(np.clip(-v.min(), 0, grow * h)) + 2
         right = float(np.clip(u.max(), 0, grow * w)) + 2
         bottom = float(np.clip(v.max(), 0, grow * h)) + 2
-        self.canvas = _Canvas(camera.fx_px, camera.fy_px, left, top, int(np.ceil(left + right)) + 1,
+        self.canvas = CameraIntrinsics(camera.fx_px, camera.fy_px, left, top, int(np.ceil(left + right)) + 1,
                               int(np.ceil(top + bottom)) + 1)
         self.map_x = (u + left).reshape(h, w).astype(np.float32)
         self.map_y = (v + top).reshape(h, w).astype(np.float32)

@@ -4,7 +4,6 @@ Frames are the plant's renders of ``case1-tags`` (its lens, blur, noise, JPEG); 
 checked against the camera's ideal projection of the markers' centres.
 """
 
-import dataclasses as dc
 
 import cv2
 import numpy as np
