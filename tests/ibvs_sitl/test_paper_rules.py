@@ -3,6 +3,7 @@ the case it judges and fails on a run that does not show the claim."""
 
 import dataclasses as dc
 
+import numpy as np
 import pytest
 
 from ibvs_sitl.batch import judge
@@ -25,8 +26,9 @@ def _short(name, seconds, noise_px=None):
 
 @pytest.fixture(scope="module")
 def runs():
-    return {"case1": _short("case1", 16.0), "case1-early": _short("case1", 8.0), "case3": _short("case3", 16.0),
-            "case7-clean": _short("case7", 8.0, noise_px=0.0)}
+    return {"case1": _short("case1", 30.0), "case1-early": _short("case1", 8.0), "case3": _short("case3", 16.0),
+            "case7-clean": _short("case7", 8.0, noise_px=0.0), "case2": _short("case2", 30.0), "case5": _short("case5", 16.0),
+            "case6": _short("case6", 12.0)}
 
 
 def _verdict(runs, claim, **as_case):
@@ -56,3 +58,23 @@ def test_case7s_averaged_image_paths_are_straight_and_case1s_turning_descent_is_
     # Case 1 turns 0.2 pi on its way down: its image paths are arcs
     assert _verdict(runs, "case7", case7="case7-clean") == "match"
     assert _verdict(runs, "case7", case7="case1") == "no"
+
+
+def test_case2_slower_with_more_overshoots_passes_and_case1_against_itself_does_not(runs):
+    assert _verdict(runs, "case2", case1="case1", case2="case2") == "match"
+    assert _verdict(runs, "case2", case1="case1", case2="case1") == "no"
+
+
+def test_case5_later_than_case1_fails_in_the_papers_conditions_and_passes_against_an_unconverged_case1(runs):
+    # the rule can pass: Case 5 judged against a Case 1 that has not converged by 8 s; in the
+    # paper's conditions Case 5 converges before Case 1 (docs/reproduction.md, Notes)
+    assert _verdict(runs, "case5", case1="case1", case5="case5") == "no"
+    assert _verdict(runs, "case5", case1="case5", case5="case1") == "match"
+
+
+def test_case6s_vehicle_vibrates_less_than_its_image_and_a_run_with_steadier_features_than_position_fails(runs):
+    assert _verdict(runs, "case6", case6="case6") == "match"
+    # the same flight with its features replaced by s* (held still): the position now varies more
+    summary, tel = runs["case6"]
+    steady = {**tel, "features": np.repeat(tel["s_star"][None, :], len(tel["features"]), axis=0)}
+    assert judge({"case6": summary}, {"case6": steady})["case6"][1] == "no"
