@@ -101,6 +101,7 @@ class Renderer:
         self.settings = settings
         self.texture = self._make_texture()
         self._paint(clutter)
+        self.occluders = clutter.occluders_m
         half = settings.ground_half_extent_m
         ppm = settings.texture_px_per_m
         # world (X, Y, 1) from texture (u, v, 1): u grows with X, v grows with -Y
@@ -215,11 +216,17 @@ class Renderer:
         else:
             for centre, shift in zip(self.landmarks, shifts_px):
                 self._draw_disc(img, R, t, centre, shift)
+        for x, y, radius in self.occluders:  # over the landmarks: a leaf, a shadow's edge, a foot
+            self._draw_disc(img, R, t, np.array([x, y, 0.0]), np.zeros(2), radius, self.settings.ground_grey_min)
         return img
 
-    def _draw_disc(self, img: np.ndarray, R: np.ndarray, t: np.ndarray, centre: np.ndarray, shift_px: np.ndarray) -> None:
+    def _draw_disc(self, img: np.ndarray, R: np.ndarray, t: np.ndarray, centre: np.ndarray, shift_px: np.ndarray,
+                   radius_m: float | None = None, grey: float | None = None) -> None:
+        """A flat disc on the ground (a landmark's: its radius and grey unless given) into ``img``."""
         cam, s = self.view, self.settings
-        outline = (centre + self._circle) @ R.T + t
+        circle = self._circle if radius_m is None else self._circle * (radius_m / s.landmark_radius_m)
+        grey = s.landmark_grey if grey is None else grey
+        outline = (centre + circle) @ R.T + t
         if np.any(outline[:, 2] <= 0.02):
             return
         u = cam.fx_px * outline[:, 0] / outline[:, 2] + cam.cx_px + shift_px[0]
@@ -237,4 +244,4 @@ class Renderer:
         coverage = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
         coverage = coverage[y0c - y0 : y1c - y0, x0c - x0 : x1c - x0]
         region = img[y0c:y1c, x0c:x1c]
-        region += coverage * (s.landmark_grey - region)
+        region += coverage * (grey - region)

@@ -137,21 +137,25 @@ class Landmarks:
 
 @dataclass(frozen=True)
 class Clutter:
-    """Bright ground markings that are not landmarks, drawn at the landmarks' grey (world m, on
-    z = 0): discs ``(x, y, radius)`` and painted lines ``(x0, y0, x1, y1, width)``. None by default."""
+    """What lies on the ground besides the landmarks (world m, on z = 0): bright markings drawn at
+    the landmarks' grey, discs ``(x, y, radius)`` and painted lines ``(x0, y0, x1, y1, width)``;
+    and dark ``occluders_m`` discs ``(x, y, radius)`` drawn over the landmarks, at the ground's
+    darkest grey (a leaf, a foot, a shadow's edge on a marker). None by default."""
 
     discs_m: tuple[tuple[float, float, float], ...] = ()
     lines_m: tuple[tuple[float, float, float, float, float], ...] = ()
+    occluders_m: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
-        if len(self.discs_m) + len(self.lines_m) > MAX_LANDMARKS:
+        if len(self.discs_m) + len(self.lines_m) + len(self.occluders_m) > MAX_LANDMARKS:
             raise ValueError(f"at most {MAX_LANDMARKS} clutter items")
-        if any(len(d) != 3 for d in self.discs_m) or any(len(ln) != 5 for ln in self.lines_m):
-            raise ValueError("discs_m items are [x, y, radius], lines_m items [x0, y0, x1, y1, width] (m)")
-        values = [v for item in (*self.discs_m, *self.lines_m) for v in item]
+        if (any(len(d) != 3 for d in (*self.discs_m, *self.occluders_m)) or any(len(ln) != 5 for ln in self.lines_m)):
+            raise ValueError("discs_m and occluders_m items are [x, y, radius], lines_m items [x0, y0, x1, y1, width] (m)")
+        values = [v for item in (*self.discs_m, *self.lines_m, *self.occluders_m) for v in item]
         if not all(math.isfinite(v) and abs(v) <= MAX_RANGE_M for v in values):
             raise ValueError(f"clutter coordinates must be finite, within +-{MAX_RANGE_M:g} m")
-        if not all(0 < d[2] <= 10.0 for d in self.discs_m) or not all(0 < ln[4] <= 10.0 for ln in self.lines_m):
+        if (not all(0 < d[2] <= 10.0 for d in (*self.discs_m, *self.occluders_m))
+                or not all(0 < ln[4] <= 10.0 for ln in self.lines_m)):
             raise ValueError("clutter radius and width in (0, 10] m")
 
 

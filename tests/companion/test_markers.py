@@ -131,3 +131,26 @@ def test_detection_config_names_markers_and_checks_them():
         DetectionConfig(method="tags", family="4x4_50", tag_ids=(0, 1, 2, 50))
     with pytest.raises(ValueError, match="tag_ids names 3 markers for 4 points"):
         Landmarks(((0, 0, 0), (1, 0, 0), (0, 1, 0), (1, 1.5, 0)), marker="apriltag_36h11", tag_ids=(0, 1, 2))
+
+
+def test_a_marker_partly_covered_is_named_missing_and_a_covered_disc_is_measured_off_centre(tags_case, case1):
+    # a dark occluder (a leaf, a foot) over a corner of marker 2 (one in its middle, 0.05 m on the
+    # 0.24 m marker, is read through: the code corrects it), and over half of a landmark disc
+    marks = tags_case.landmarks
+    x, y, _ = marks.points_m[2]
+    covered = _renderer(tags_case, clutter=Clutter(occluders_m=((x + 0.12, y + 0.12, 0.06),)))
+    pose = (np.array([0.0, 0.0, 1.5]), quat_from_euler(0.0, 0.0, 0.1))
+    result = TagExtractor(_intrinsics(tags_case.camera), marks.marker, marks.ids).measure(covered.render(*pose, np.random.default_rng(2)), 0)
+    assert isinstance(result, Rejected) and "marker 2 not seen" in result.reason, result
+    # the blob extractor still sees four blobs: the covered disc's point is the visible half's
+    # centroid, 4 r / (3 pi) = 0.42 radii off (5.6 px at 0.5 m): a bias, not a rejection
+    dx, dy, _ = case1.landmarks.points_m[0]
+    half = Renderer(case1.camera, case1.landmarks.array, clutter=Clutter(occluders_m=((dx - 0.05, dy, 0.05),)))
+    clean = Renderer(case1.camera, case1.landmarks.array)
+    goal = (np.array(case1.goal.position_m), case1.goal.quat)
+    intrinsics = Intrinsics(133.0, 133.0, 160.0, 120.0)
+    a = FeatureExtractor(intrinsics, DetectionConfig().detector(), 4).measure(clean.render(*goal), 0)
+    b = FeatureExtractor(intrinsics, DetectionConfig().detector(), 4).measure(half.render(*goal), 0)
+    assert isinstance(b, PointMeasurement)
+    shift_px = np.sort(np.linalg.norm(b.points - a.points, axis=1) * 133.0)
+    assert shift_px[:3].max() < 0.01 and 3.0 < shift_px[3] < 7.0, shift_px
