@@ -26,7 +26,8 @@ import numpy as np
 from ibvs_sitl.closed_loop import PAPER_CONDITIONS
 from ibvs_sitl.shipped import configs_dir
 
-__all__ = ["run_batch", "judge", "CLAIMS", "PAPER_CASES", "REALISTIC_CAMERA"]
+__all__ = ["run_batch", "judge", "lateral_zero_crossings", "torque_pp", "straightness", "CLAIMS", "PAPER_CASES",
+           "REALISTIC_CAMERA"]
 
 CLAIMS = {
     "case1": "errors converge around 15 s",
@@ -73,7 +74,7 @@ def _telemetry(result: dict) -> dict:
     return {k: data[k] for k in data.files}
 
 
-def _lateral_zero_crossings(tel: dict) -> int:
+def lateral_zero_crossings(tel: dict) -> int:
     """Sign changes of the x and y position errors larger than 1 cm in amplitude."""
     count = 0
     for axis in (0, 1):
@@ -87,7 +88,7 @@ def _last(tel: dict, seconds: float = 10.0) -> np.ndarray:
     return tel["time_s"] >= tel["time_s"][-1] - seconds
 
 
-def _torque_pp(tel: dict) -> float:
+def torque_pp(tel: dict) -> float:
     """The attitude's vibration: the larger peak-to-peak (N m) of the roll and pitch torque over
     the last 10 s (the slow tail of the convergence moves the torque by far less)."""
     return float(np.ptp(tel["torque_nm"][_last(tel), :2], axis=0).max())
@@ -99,7 +100,7 @@ the paper plots paths through 2 px of noise on a motion of a few tens of px, and
 the path, made the raw paths' largest deviation."""
 
 
-def _straightness(tel: dict) -> float:
+def straightness(tel: dict) -> float:
     """Largest distance of an image path, averaged over :data:`STRAIGHTNESS_SMOOTHING_S`, from its
     start-end chord, over the chord length."""
     pts = tel["image_points"]
@@ -152,7 +153,7 @@ def judge(results: dict[str, dict], tels: dict[str, dict] | None = None) -> dict
                         "match" if t1 is not None and 10.0 <= t1 <= 20.0 else "no", "converged within 10-20 s")
     if "case2" in tels and "case1" in tels:
         t1, t2 = t("case1"), t("case2")
-        z1, z2 = _lateral_zero_crossings(tels["case1"]), _lateral_zero_crossings(tels["case2"])
+        z1, z2 = lateral_zero_crossings(tels["case1"]), lateral_zero_crossings(tels["case2"])
         slower = t2 is None or (t1 is not None and t2 > t1)
         diverged = results["case2"]["final_position_error_m"] > 0.5
         lost = landed("case2")
@@ -161,13 +162,13 @@ def judge(results: dict[str, dict], tels: dict[str, dict] | None = None) -> dict
                         "no (diverges)" if diverged or lost else "match" if slower and z2 > z1 else "no",
                         "slower than Case 1 and more lateral overshoots, without diverging")
     if "case3" in tels and "case1" in tels:
-        v1, v3 = _torque_pp(tels["case1"]), _torque_pp(tels["case3"])
+        v1, v3 = torque_pp(tels["case1"]), torque_pp(tels["case3"])
         r1, r3 = results["case1"]["residual_p2p_m"], results["case3"]["residual_p2p_m"]
         out["case3"] = (f"torque vibration {v3 * 1000:.1f} mN m p-p (Case 1: {v1 * 1000:.1f}); position residual "
                         f"{r3 * 100:.1f} cm p-p (Case 1: {r1 * 100:.1f} cm), {fmt_t(t('case3'))}",
                         "match" if v3 > 2 * v1 else "no", "roll/pitch torque p-p over the last 10 s > 2x Case 1's")
     if "case4" in tels and "case3" in tels:
-        v3, v4 = _torque_pp(tels["case3"]), _torque_pp(tels["case4"])
+        v3, v4 = torque_pp(tels["case3"]), torque_pp(tels["case4"])
         lost = landed("case4")
         out["case4"] = (f"torque vibration {v4 * 1000:.1f} mN m p-p (Case 3: {v3 * 1000:.1f}), {fmt_t(t('case4'))}"
                         + (f"; landmarks lost, failsafe landing ({lost})" if lost else ""),
@@ -186,7 +187,7 @@ def judge(results: dict[str, dict], tels: dict[str, dict] | None = None) -> dict
                         f"(last 10 s); {fmt_t(t('case6'))}",
                         "match" if pos_sd < feat_sd else "no", "lateral position s.d. < x_n, y_n s.d. (both m)")
     if "case7" in tels:
-        s = _straightness(tels["case7"])
+        s = straightness(tels["case7"])
         out["case7"] = (f"image paths (0.5 s average) deviate at most {s * 100:.0f}% of their length from a straight line; "
                         f"{fmt_t(t('case7'))}",
                         "match" if s < 0.2 else "no", "largest deviation of the 0.5 s-averaged path from its chord < 20% of its length")

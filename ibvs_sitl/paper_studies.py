@@ -18,13 +18,14 @@ import dataclasses as dc
 
 import numpy as np
 
+from ibvs_sitl.batch import lateral_zero_crossings, straightness, torque_pp
 from ibvs_sitl.case import Case, load_case
 from ibvs_sitl.closed_loop import simulate
 from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 from ibvs_sitl.trajectory import Trajectory
 
-__all__ = ["damping_readings", "case1_residual", "case7_noise", "lateral_overshoots"]
+__all__ = ["damping_readings", "case1_residual", "case7_noise"]
 
 
 def _case(name: str) -> Case:
@@ -41,24 +42,14 @@ def _with(case: Case, d1: float | None = None, image_period_s: float | None = No
     return case
 
 
-def lateral_overshoots(run: Trajectory) -> int:
-    """Sign changes of the x and y position errors larger than 1 cm."""
-    count = 0
-    for axis in (0, 1):
-        err = run.position_m[:, axis] - run.goal_position_m[axis]
-        signs = np.sign(err[np.abs(err) > 0.01])
-        count += int(np.sum(signs[1:] != signs[:-1]))
-    return count
+def _telemetry(run: Trajectory) -> dict:
+    """The run's arrays as its ``telemetry.npz`` holds them, for the report's measures."""
+    return {f.name: getattr(run, f.name) for f in dc.fields(run)}
 
 
 def _error_at(run: Trajectory, t_s: float) -> float:
     i = min(int(np.searchsorted(run.time_s, t_s)), len(run.time_s) - 1)
     return float(np.linalg.norm(run.position_m[i] - run.goal_position_m))
-
-
-def _torque_pp(run: Trajectory, window_s: float = 10.0) -> float:
-    last = run.time_s >= run.time_s[-1] - window_s
-    return float(np.ptp(run.torque_nm[last, :2], axis=0).max())
 
 
 def damping_readings() -> str:
@@ -71,7 +62,7 @@ def damping_readings() -> str:
             run = simulate(_with(_case(name), d1=d1), paper_conditions=True)
             t = convergence_time(run)
             rows.append(f"| {reading} | {name} | {d1:g} | {'not converged' if t is None else f'{t:.1f} s'} | "
-                        f"{_error_at(run, 15.0) * 100:.1f} cm | {_error_at(run, run.time_s[-1]) * 100:.1f} cm | {lateral_overshoots(run)} |")
+                        f"{_error_at(run, 15.0) * 100:.1f} cm | {_error_at(run, run.time_s[-1]) * 100:.1f} cm | {lateral_zero_crossings(_telemetry(run))} |")
     return "\n".join(rows)
 
 
@@ -85,25 +76,20 @@ def case1_residual() -> str:
                         ("Case 3 (gamma = 0), for comparison", _case("case3"))):
         run = simulate(case, paper_conditions=True)
         errors = " / ".join(f"{_error_at(run, t) * 100:.2f}" for t in (20.0, 25.0, 30.0))
-        rows.append(f"| {label} | {errors} cm | {residual_p2p(run) * 100:.2f} cm | {_torque_pp(run) * 1000:.1f} mN m |")
+        rows.append(f"| {label} | {errors} cm | {residual_p2p(run) * 100:.2f} cm | {torque_pp(_telemetry(run)) * 1000:.1f} mN m |")
     return "\n".join(rows)
 
 
 def case7_noise() -> str:
     """The markdown table of Case 7 at 0, 0.5 and 2 px of point noise."""
-    from ibvs_sitl.batch import judge
-
     rows = ["| Case 7, paper conditions | image paths (0.5 s average): largest deviation / chord | converged at | final error |",
             "|---|---|---|---|"]
     for noise in (0.0, 0.5, 2.0):
         case = _case("case7")
         run = simulate(dc.replace(case, sensing=dc.replace(case.sensing, noise_px=noise)), paper_conditions=True)
-        summary = {"converged": convergence_time(run) is not None, "convergence_time_s": convergence_time(run),
-                   "failsafe_events": []}
-        measured = judge({"case7": summary}, {"case7": {f.name: getattr(run, f.name) for f in dc.fields(run)}})["case7"][0]
         t = convergence_time(run)
         rows.append(f"| {noise:g} px{' (the case)' if noise == case.sensing.noise_px else ''} | "
-                    f"{measured.split('deviate at most ')[1].split(' of')[0]} | {'not converged' if t is None else f'{t:.1f} s'} | "
+                    f"{straightness(_telemetry(run)) * 100:.0f}% | {'not converged' if t is None else f'{t:.1f} s'} | "
                     f"{_error_at(run, run.time_s[-1]) * 100:.1f} cm |")
     return "\n".join(rows)
 

@@ -16,23 +16,11 @@ import numpy as np
 from ibvs_common.intrinsics import CameraIntrinsics, undistort
 from sitl_plant.camera import PinholeCamera
 
-__all__ = ["Lens", "distorted_pixels"]
+__all__ = ["Lens"]
 
 _MAX_CANVAS_GROWTH = 1.0
 """The canvas reaches at most this many image sides past each edge (a fisheye rim sees ~90 deg off
 axis: beyond this the border is repeated)."""
-
-
-def distorted_pixels(camera: PinholeCamera, normalized: np.ndarray) -> np.ndarray:
-    """Ideal normalized points (N, 2) -> pixels (N, 2) through the camera's lens model (OpenCV's projection)."""
-    pts = np.column_stack([np.asarray(normalized, dtype=np.float64), np.ones(len(normalized))]).reshape(-1, 1, 3)
-    d = np.asarray(camera.distortion or (0.0,) * 4, dtype=np.float64)
-    zero = np.zeros(3)
-    if camera.distortion_model == "equidistant":
-        out, _ = cv2.fisheye.projectPoints(pts, zero, zero, camera.matrix, d)
-    else:
-        out, _ = cv2.projectPoints(pts, zero, zero, camera.matrix, d)
-    return out.reshape(-1, 2)
 
 
 class Lens:

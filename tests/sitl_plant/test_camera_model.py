@@ -6,6 +6,7 @@ model, the motion's image displacement, the lighting factor, the noise formula.
 
 import dataclasses as dc
 
+import cv2
 import numpy as np
 import pytest
 
@@ -13,8 +14,20 @@ from companion.detection import BlobDetector
 from companion.vision import Intrinsics
 from ibvs_common.frames import quat_from_euler, quat_integrate
 from sitl_plant.exposure import AutoExposure, light_at, sensor_noise, vignette
-from sitl_plant.lens import distorted_pixels
 from sitl_plant.render import Renderer, RenderSettings
+
+
+def distorted_pixels(camera, normalized):
+    """OpenCV's own projection, the independent answer: ideal normalized points (N, 2) -> pixels (N, 2) through the camera's lens model (OpenCV's projection)."""
+    pts = np.column_stack([np.asarray(normalized, dtype=np.float64), np.ones(len(normalized))]).reshape(-1, 1, 3)
+    d = np.asarray(camera.distortion or (0.0,) * 4, dtype=np.float64)
+    zero = np.zeros(3)
+    if camera.distortion_model == "equidistant":
+        out, _ = cv2.fisheye.projectPoints(pts, zero, zero, camera.matrix, d)
+    else:
+        out, _ = cv2.projectPoints(pts, zero, zero, camera.matrix, d)
+    return out.reshape(-1, 2)
+
 
 POSE = (np.array([0.03, -0.02, 0.5]), quat_from_euler(0.04, -0.03, 0.3))
 LENSES = {
