@@ -239,7 +239,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         p_measured, p_verdict, p_rule = paper_verdicts.get(name, ("-", "-", rule))
         lines.append(f"| {name} | {CLAIMS.get(name, '-')} | {p_measured} | {p_verdict} | {measured} | {verdict} | {rule or p_rule} |")
     if studies:
-        damping, residual, noise = studies
+        damping, residual, axes, noise = studies
         lines += ["", "## Table 2's damping column, both readings (paper conditions)", "",
                   "Our copy of the text prints the damping (d1, d2) as \"(100, 0.5)\" for Case 1 and \"(10.0, 0.5)\" for "
                   "Case 2; the cases use d1 = 10 and 1. Read as printed, Case 1 (d1 = 100 kg/m) has not converged after "
@@ -255,6 +255,16 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
                   "goes from 7 mN m to under 0.1. So the paper's Case 1 converges \"to zero\" as its figures show, at "
                   "the scale of its plots. Case 3's limit cycle is in the attitude: 12 times Case 1's torque vibration "
                   "at the same position tail. The rules of Cases 3 and 4 judge that vibration.", "", residual, "",
+                  "## Case 5 against Case 1, axis by axis (paper conditions)", "",
+                  "Case 5 flies Case 1 backwards: the same 5 m of height, up instead of down. The height feature `a_n` "
+                  "is the height itself, and the spring, the gravity-compensated thrust and the drag act alike up "
+                  "and down, so the height error settles at the same time both ways (about 12.4 s). That height is "
+                  "what the 5 cm rule waits for, so by the rule Case 5 is not slower. The paper's explanation, a "
+                  "goal more sensitive to the image error, is there in the lateral motion: at 5.5 m the tilt loop "
+                  "has a margin of 2 (k against m g a_n) where at 0.5 m it has about 20, and Case 5's lateral "
+                  "error takes nearly twice as long to settle, is ten times Case 1's at 8 s and ends larger. So \"a little bit slower\" holds "
+                  "for the lateral error and cannot hold for the convergence of the whole position, which the "
+                  "height sets in both cases.", "", axes, "",
                   "## Case 7's image paths and the image noise (paper conditions)", "",
                   "Case 7 flies from Point B to Point C at the same height, 5.5 m. From there the four landmarks (Case 1's "
                   "layout, 0.48 m across) span about 12 px, and the paper's 2 px of noise is a sixth of that. The noise "
@@ -333,12 +343,12 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: 
     level_tables = studies = None
     if not cases:
         from ibvs_sitl.level_report import level_tables as make_level_tables
-        from ibvs_sitl.paper_studies import case1_residual, case7_noise, damping_readings
+        from ibvs_sitl.paper_studies import case1_residual, case5_axes, case7_noise, damping_readings
 
         print("level-mode tables (in process) ...", file=sys.stderr)
         level_tables = make_level_tables(control_rate_hz)
         print("Table 2's damping readings and Case 1's residual (in process) ...", file=sys.stderr)
-        studies = (damping_readings(), case1_residual(), case7_noise())
+        studies = (damping_readings(), case1_residual(), case5_axes(), case7_noise())
     command = " ".join(["ibvs-sitl batch", *(Path(c).stem for c in cases),
                         *([] if control_rate_hz is None else [f"--control-rate {control_rate_hz:g}"])])
     _report(results, verdicts, report, command, level_tables, paper_results, paper_verdicts, studies)

@@ -6,10 +6,12 @@
   which reproduces the paper's "converge around 15 s" and Case 2's slower, under-damped motion.
 * :func:`case1_residual`: what Case 1's 3.6 cm "residual" over the last 10 s is made of: the
   same run longer, with images every 1 ms instead of 33 ms, and the attitude's vibration.
+* :func:`case5_axes`: Cases 1 and 5 (the same 5 m of height, down and up) taken apart by axis:
+  when the height error and the lateral error each settle, and how far the lateral error swings.
 * :func:`case7_noise`: Case 7's image paths against the image noise: at 5.5 m the four points
   span ~12 px, and 2 px of noise on each is a sixth of that.
 
-``python -m ibvs_sitl.paper_studies`` prints both tables (~1 min).
+``python -m ibvs_sitl.paper_studies`` prints the tables (~1 min).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 from ibvs_sitl.trajectory import Trajectory
 
-__all__ = ["damping_readings", "case1_residual", "case7_noise"]
+__all__ = ["damping_readings", "case1_residual", "case5_axes", "case7_noise"]
 
 
 def _case(name: str) -> Case:
@@ -80,6 +82,31 @@ def case1_residual() -> str:
     return "\n".join(rows)
 
 
+def _settled_at(time_s: np.ndarray, error_m: np.ndarray, tolerance_m: float) -> float | None:
+    """First time (s) after which ``|error_m|`` stays within ``tolerance_m``; None if it ends outside."""
+    outside = np.flatnonzero(np.abs(error_m) > tolerance_m)
+    if outside.size and outside[-1] == len(time_s) - 1:
+        return None
+    return float(time_s[0] if outside.size == 0 else time_s[outside[-1] + 1])
+
+
+def case5_axes(tolerance_m: float = 0.05) -> str:
+    """The markdown table of Cases 1 and 5 by axis: when the height error (world z) and the lateral
+    error (world x-y distance) each settle within ``tolerance_m`` (m), and the lateral error at
+    8 s and at the end."""
+    rows = [f"| paper conditions | converged at | height settled (< {tolerance_m * 100:g} cm) | lateral settled (< {tolerance_m * 100:g} cm) "
+            "| lateral error at 8 s | lateral error at 30 s |", "|---|---|---|---|---|---|"]
+    fmt = lambda t: "never" if t is None else f"{t:.1f} s"  # noqa: E731
+    for name in ("case1", "case5"):
+        run = simulate(_with(_case(name), duration_s=30.0), paper_conditions=True)
+        error = run.position_m - run.goal_position_m
+        lateral = np.linalg.norm(error[:, :2], axis=1)
+        rows.append(f"| {name} | {fmt(convergence_time(run))} | {fmt(_settled_at(run.time_s, error[:, 2], tolerance_m))} | "
+                    f"{fmt(_settled_at(run.time_s, lateral, tolerance_m))} | {lateral[np.searchsorted(run.time_s, 8.0)] * 100:.1f} cm | "
+                    f"{lateral[-1] * 100:.1f} cm |")
+    return "\n".join(rows)
+
+
 def case7_noise() -> str:
     """The markdown table of Case 7 at 0, 0.5 and 2 px of point noise."""
     rows = ["| Case 7, paper conditions | image paths (0.5 s average): largest deviation / chord | converged at | final error |",
@@ -98,5 +125,7 @@ if __name__ == "__main__":
     print(damping_readings())
     print()
     print(case1_residual())
+    print()
+    print(case5_axes())
     print()
     print(case7_noise())

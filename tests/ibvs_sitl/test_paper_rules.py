@@ -15,12 +15,12 @@ from tests.conftest import CASES
 pytestmark = pytest.mark.simulation
 
 
-def _short(name, seconds, noise_px=None):
+def _short(name, seconds, noise_px=None, paper_conditions=True):
     case = load_case(CASES / f"{name}.toml")
     case = dc.replace(case, info=dc.replace(case.info, duration_s=seconds))
     if noise_px is not None:
         case = dc.replace(case, sensing=dc.replace(case.sensing, noise_px=noise_px))
-    run = simulate(case, paper_conditions=True)
+    run = simulate(case, paper_conditions=paper_conditions)
     return summarize(run, name, 1.0), {f.name: getattr(run, f.name) for f in dc.fields(run)}
 
 
@@ -28,7 +28,8 @@ def _short(name, seconds, noise_px=None):
 def runs():
     return {"case1": _short("case1", 30.0), "case1-early": _short("case1", 8.0), "case3": _short("case3", 16.0),
             "case7-clean": _short("case7", 8.0, noise_px=0.0), "case2": _short("case2", 30.0), "case5": _short("case5", 16.0),
-            "case6": _short("case6", 12.0)}
+            "case6": _short("case6", 12.0),
+            "case1-level": _short("case1-level", 20.0, paper_conditions=False)}
 
 
 def _verdict(runs, claim, **as_case):
@@ -78,3 +79,10 @@ def test_case6s_vehicle_vibrates_less_than_its_image_and_a_run_with_steadier_fea
     summary, tel = runs["case6"]
     steady = {**tel, "features": np.repeat(tel["s_star"][None, :], len(tel["features"]), axis=0)}
     assert judge({"case6": summary}, {"case6": steady})["case6"][1] == "no"
+
+
+def test_case1_level_within_15_s_and_1_cm_passes_and_the_papers_case1_with_its_3_6_cm_tail_does_not(runs):
+    # the level mode flies rates (it is not the paper's law), so it runs as shipped, not in the
+    # paper's conditions; Case 1 converges in time but its last 10 s span 3.6 cm
+    assert _verdict(runs, "case1-level", **{"case1-level": "case1-level"}) == "match"
+    assert _verdict(runs, "case1-level", **{"case1-level": "case1"}) == "no"
