@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-from typing import Any, Literal
+from typing import Any, Iterable, Literal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +25,7 @@ import numpy as np
 from companion.controller import VirtualSpringGains
 from companion.level import LevelSettings
 from companion.moments import DegeneratePointSet, Moments, features_from_moments
+from ibvs_common.overrides import apply_settings, format_setting
 from ibvs_common.tomlconfig import ConfigError, build, load_toml_with_base
 from sitl_plant.camera import PinholeCamera
 from sitl_plant.config import FrameOutput
@@ -226,9 +227,12 @@ def _check_view(case: Case, source: str) -> None:
 
 
 
-def load_case(path: str | Path) -> Case:
-    """Load and validate a case file (following ``[case] base``)."""
-    return case_from_dict(load_toml_with_base(path, "case"), str(path))
+def load_case(path: str | Path, settings: Iterable[tuple[str, Any]] = ()) -> Case:
+    """Load and validate a case file (following ``[case] base``), with each (``section.name``,
+    value) of ``settings`` set over it (:mod:`ibvs_common.overrides`: ``ibvs-sitl run --set``)."""
+    settings = tuple(settings)
+    data = apply_settings(load_toml_with_base(path, "case"), settings)
+    return case_from_dict(data, str(path) + "".join(f" --set {format_setting(k, v)}" for k, v in settings))
 
 
 def with_output(case: Case, output_mode: str) -> Case:

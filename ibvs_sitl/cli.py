@@ -68,8 +68,8 @@ def format_table(summary: dict) -> str:
 
 def _in_process(case_path: str, duration: float | None, out_root: Path, show: bool,
                 control_rate_hz: float | None = None, output_mode: str | None = None,
-                paper_conditions: bool = False) -> tuple[dict, Path]:
-    case = load_case(case_path)
+                paper_conditions: bool = False, settings: tuple = ()) -> tuple[dict, Path]:
+    case = load_case(case_path, settings)
     if paper_conditions:
         output_mode = "torque"
     if output_mode is not None:
@@ -127,6 +127,10 @@ def _parser() -> argparse.ArgumentParser:
                           "field-of-view limit (docs/reproduction.md)")
     run.add_argument("--fail-unconverged", action="store_true",
                      help="exit 4 if the run did not converge (default: exit 0 whatever the summary says)")
+    run.add_argument("--seed", type=int, help="the noise seed (default: the case's; a sweep's row gives its run's)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                     help="set a case value, section.name=TOML value (e.g. controller.k_spring=20, "
+                          "'start.position_m=[0.4,0.5,5.5]'; a number for a list sets every element); repeatable")
     run.add_argument("--out", default="runs", help="folder for run outputs (default: runs/)")
     run.add_argument("--flight-stack", choices=["px4", "ardupilot"], default="px4",
                      help="the flight stack the plant plays (ardupilot: ArduCopter's modes, GUIDED_NOGPS, streams on request)")
@@ -170,17 +174,30 @@ def _parser() -> argparse.ArgumentParser:
     soak.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
     soak.add_argument("--out", default="runs", help="folder for the soak folder (default: runs/)")
     sub.add_parser("cases", help="list the shipped cases")
-    sweep = sub.add_parser("sweep", help="Monte-Carlo runs of a case in process on every CPU: a CSV and a summary plot")
-    sweep.add_argument("case", nargs="?", default="case6", help="a shipped case's name or a case file (default: case6)")
-    sweep.add_argument("--runs", type=int, default=100, help="how many runs (default 100)")
-    sweep.add_argument("--seed", type=int, default=0, help="run i draws its noise and variations from seed + i (default 0)")
-    sweep.add_argument("--start-jitter", type=float, default=0.0, metavar="M",
+    sweep = sub.add_parser("sweep", help="a study: Monte-Carlo runs and grids of cases on every CPU or a Ray cluster; "
+                                          "a table (CSV, Parquet) and a summary plot")
+    sweep.add_argument("cases", nargs="*", help="shipped case names or case files (default: case6)")
+    sweep.add_argument("--runs", type=int, help="seeds per grid point (default 100)")
+    sweep.add_argument("--seed", type=int, help="run i of a grid point draws its noise and variations from seed + i (default 0)")
+    sweep.add_argument("--start-jitter", type=float, metavar="M",
                        help="move each start by up to this much in world x and y (m, uniform; default 0)")
-    sweep.add_argument("--gain-jitter", type=float, default=0.0, metavar="F",
+    sweep.add_argument("--gain-jitter", type=float, metavar="F",
                        help="scale the spring and damping gains by 1 +- F (uniform; default 0)")
-    sweep.add_argument("--jobs", type=int, dest="workers", help="worker processes (default: one per usable CPU)")
+    sweep.add_argument("--grid", action="append", metavar="KEY=V1,V2,...",
+                       help="a grid axis over a case value (section.name, TOML values; e.g. controller.k_spring=50,100,200); "
+                            "several: their Cartesian product; repeatable")
+    sweep.add_argument("--set", action="append", dest="settings", metavar="KEY=VALUE",
+                       help="set a case value on every run (e.g. case.duration_s=10); repeatable")
+    sweep.add_argument("--sitl", action="store_true", help="two-process lockstep SITL flights instead of in-process ones")
+    sweep.add_argument("--cluster", nargs="?", const="", metavar="ADDRESS",
+                       help="run the flights as Ray tasks on an existing cluster: auto, HOST:PORT, ray://HOST:10001, or "
+                            "none given: RAY_ADDRESS (needs pip install 'ibvs-companion[cluster]')")
+    sweep.add_argument("--max-retries", type=int, default=3, help="with --cluster: retries of a flight whose worker dies (default 3)")
+    sweep.add_argument("--resume", metavar="FOLDER", help="continue the study in FOLDER: fly only the runs its table lacks")
+    sweep.add_argument("--jobs", type=int, dest="workers", help="local worker processes (default: one per usable CPU)")
     sweep.add_argument("--out", default="runs", help="folder for the sweep folder (default: runs/)")
-    sweep.add_argument("--no-progress", action="store_true", help="hide the progress output")
+    sweep.add_argument("--no-progress", action="store_true",
+                       help="hide the progress output (exit status: 0, or 1 if a run failed: its row says why; 130 on Ctrl-C)")
     views = sub.add_parser("views", help="what the camera of each case sees from its start and goal, detections drawn (PNG)")
     views.add_argument("cases", nargs="*", default=["case1-tags", "case1-clutter"],
                        help="case names or files (default: case1-tags case1-clutter)")
@@ -190,24 +207,70 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _study_spec(args):
+    """The StudySpec the sweep's arguments ask for (None where not given: the default, or the resumed
+    study's own); raises ConfigError or ValueError."""
+    from ibvs_common.overrides import parse_setting, parse_values
+    from ibvs_sitl.study import StudySpec
+
+    asked = {"cases": tuple(args.cases) or None, "runs": args.runs, "seed": args.seed, "start_jitter_m": args.start_jitter,
+             "gain_jitter": args.gain_jitter, "grid": tuple(parse_values(g) for g in args.grid) if args.grid else None,
+             "settings": tuple(parse_setting(t) for t in args.settings) if args.settings else None,
+             "sitl": args.sitl or None}
+    asked = {k: v for k, v in asked.items() if v is not None}
+    if args.resume:
+        from ibvs_sitl.sweep import resume_spec
+
+        spec = resume_spec(Path(args.resume))
+        differ = [k for k, v in asked.items() if dataclasses.replace(spec, **{k: v}) != spec]
+        if differ:
+            raise ValueError(f"--resume {args.resume}: that study is {spec.to_json()}; this command changes "
+                             f"{', '.join(sorted(differ))} (give none of them, or the same)")
+        return spec
+    return StudySpec(**asked)
+
+
 def _sweep(args, parser) -> int:
-    from ibvs_sitl.sweep import SweepSpec, sweep
+    from ibvs_sitl.ray_cluster import ClusterUnavailable
+    from ibvs_sitl.sweep import eta_text, new_study, run_study
 
     try:
-        spec = SweepSpec(args.runs, args.seed, args.start_jitter, args.gain_jitter)
-    except ValueError as exc:
+        spec = _study_spec(args)
+        for name in spec.cases:
+            resolve_case(name)
+    except (ConfigError, ValueError) as exc:
         parser.error(str(exc))
     if args.workers is not None and args.workers < 1:
         parser.error("--jobs must be >= 1")
-    case_path = resolve_case(args.case)
-    bar = Progress(Path(case_path).stem, spec.runs, not args.no_progress, unit="runs")
+    if args.max_retries < 0:
+        parser.error("--max-retries must be >= 0")
+    folder = Path(args.resume) if args.resume else new_study(spec, Path(args.out))
+    bar = Progress(folder.name, spec.size, not args.no_progress, unit="runs")
     try:
-        summary, folder = sweep(case_path, spec, Path(args.out), args.workers, lambda done, total: bar.update(done))
+        summary, folder = run_study(spec, folder, args.workers, args.cluster, args.max_retries,
+                                    lambda done, failed, total, eta: bar.update(done, note=f"{failed} failed, {eta_text(eta)}"))
+    except ClusterUnavailable as exc:
+        print(f"ibvs-sitl: {exc}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"ibvs-sitl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ibvs-sitl: interrupted; the table keeps every run done ({folder}/results.csv); "
+              f"ibvs-sitl sweep --resume {folder} flies the rest", file=sys.stderr)
+        return 130
     finally:
         bar.close()
     print(format_table(summary))
-    print(f"\nwrote {folder}/results.csv and summary.png")
-    return 0
+    print(f"\nwrote {folder}/results.csv, results.parquet and summary.png")
+    return 0 if not summary["failed"] else 1
+
+
+def _settings(texts: list[str], seed: int | None) -> tuple:
+    """``--set`` texts (and ``--seed``) as (key, value) settings; raises ConfigError."""
+    from ibvs_common.overrides import parse_setting
+
+    return tuple(parse_setting(t) for t in texts) + ((("case.seed", seed),) if seed is not None else ())
 
 
 def _list_cases() -> int:
@@ -315,12 +378,13 @@ def main(argv: list[str] | None = None) -> int:
                              args.control_rate)
         show = not (args.no_progress or args.quiet or args.json)
         case_path = str(resolve_case(args.case))
-        load_case(case_path)
+        settings = _settings(args.settings, args.seed)
+        load_case(case_path, settings)
         if args.paper_conditions and args.output_mode == "rates":
             parser.error("--paper-conditions flies torque at 1 kHz, not --output-mode rates")
         if args.in_process or args.paper_conditions:
             summary, folder = _in_process(case_path, args.duration, Path(args.out), show, args.control_rate, args.output_mode,
-                                          args.paper_conditions)
+                                          args.paper_conditions, settings)
         else:
             options = SitlOptions(output_mode=args.output_mode, duration_s=args.duration, realtime=args.realtime,
                                   zenoh_router=args.zenoh_router, gcs_urls=tuple(args.gcs),
@@ -328,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
                                   ardupilot_bin=Path(args.ardupilot_bin) if args.ardupilot_bin else None,
                                   ardupilot_truth_attitude=args.ardupilot_truth_attitude,
                                   px4_build=Path(args.px4_build) if args.px4_build else None, control_rate_hz=args.control_rate,
-                                  cpu=args.cpu, lockstep_timeout_s=args.lockstep_timeout)
+                                  cpu=args.cpu, lockstep_timeout_s=args.lockstep_timeout, settings=settings)
             summary, folder = _sitl(case_path, options, Path(args.out), show)
     except ConfigError as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)

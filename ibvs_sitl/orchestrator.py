@@ -38,7 +38,7 @@ import uuid
 from dataclasses import dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -75,7 +75,8 @@ class SitlOptions:
     (``px4`` or ``ardupilot``; the companion finds out from the heartbeat), a real ArduCopter SITL
     binary to fly instead (:mod:`ibvs_sitl.ardupilot_sitl`; EKF3 or SITL truth attitude), or a real
     PX4 SITL build (:mod:`ibvs_sitl.px4_sitl`), a lockstep wait (s, wall) past which the plant ends
-    the run (None: it paces by the wall clock until answers resume), configs."""
+    the run (None: it paces by the wall clock until answers resume), ``section.name`` settings over
+    the case file (``--set``), configs."""
 
     output_mode: str | None = None
     duration_s: float | None = None
@@ -90,6 +91,7 @@ class SitlOptions:
     control_rate_hz: float | None = None
     cpu: int | None = None
     lockstep_timeout_s: float | None = None
+    settings: tuple[tuple[str, Any], ...] = ()
     plant_config: Path = SITL_PLANT
     companion_config: Path = SITL_COMPANION
 
@@ -309,7 +311,7 @@ def _placement(options: SitlOptions) -> set[int] | None:
 def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
              progress: Callable[[float, float, float, str | None], None] | None = None) -> tuple[dict, Path]:
     """Fly ``case_path`` with two processes; returns (summary, run folder). Raises ChildFailed."""
-    case = load_case(case_path)
+    case = load_case(case_path, options.settings)
     if options.control_rate_hz is not None:
         case = with_control_rate(case, options.control_rate_hz)
     if options.output_mode is not None:

@@ -40,8 +40,9 @@ class Progress:
         if self.bar is not None:
             self.bar.total = self.total_s
             self.bar.update(self.sim_s - self.bar.n)
-            if rtf is not None:
-                self.bar.set_postfix_str(f"{rtf:.2f}x real time" + (f"; {note}" if note else ""), refresh=False)
+            if rtf is not None or note:
+                speed = [f"{rtf:.2f}x real time"] if rtf is not None else []
+                self.bar.set_postfix_str("; ".join(speed + ([note] if note else [])), refresh=False)
         elif time.monotonic() >= self._next_line:
             self._next_line = time.monotonic() + LINE_EVERY_S
             speed = (f", {rtf:.2f}x real time" if rtf is not None else "") + (f"; {note}" if note else "")

@@ -1,0 +1,142 @@
+"""A real Ray cluster for tests: a head and workers started by ``ray start --block`` as separate
+processes (each in its own process group, so that stopping one ends its raylet and its workers).
+
+Every node gets free ports, 1 CPU, a small object store and the cluster's own token
+(``RAY_AUTH_TOKEN``, which Ray asks for by default); the session's files go to a short temporary
+folder (Ray's socket paths must stay under 108 bytes). Ray binds its GCS and raylets on every
+interface whatever ``--node-ip-address`` says: the token is what keeps others out.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import signal
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+from tests.processes import Process, free_tcp_port
+
+__all__ = ["RayCluster", "ray_cluster"]
+
+RAY = str(Path(sys.executable).parent / "ray")
+_START_TIMEOUT_S = 120.0
+"""A node's start on a busy 2-core host (5-10 s idle)."""
+
+
+def _node_ports() -> list[str]:
+    args = []
+    for flag in ("--node-manager-port", "--object-manager-port", "--dashboard-agent-listen-port", "--dashboard-agent-grpc-port",
+                 "--runtime-env-agent-port", "--metrics-export-port"):
+        args += [flag, str(free_tcp_port())]
+    return args + ["--num-cpus", "1", "--object-store-memory", str(100 * 1024 * 1024), "--node-ip-address", "127.0.0.1",
+                   "--disable-usage-stats"]
+
+
+class RayCluster:
+    """The head's address (``127.0.0.1:PORT``), the environment a driver needs (the token), and
+    :meth:`add_worker` / :meth:`kill` of nodes."""
+
+    def __init__(self, temp_dir: str):
+        self.temp_dir = temp_dir
+        self.env = {"RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
+        self.port = free_tcp_port()
+        self.address = f"127.0.0.1:{self.port}"
+        self.nodes: list[Process] = []
+        self._start(["--head", "--port", str(self.port), "--ray-client-server-port", str(free_tcp_port()),
+                     "--include-dashboard", "false", "--dashboard-port", str(free_tcp_port()), "--temp-dir", temp_dir])
+
+    def _start(self, args: list[str]) -> Process:
+        node = Process([RAY, "start", "--block", *args, *_node_ports()], env=self.env)
+        self.nodes.append(node)
+        deadline = time.monotonic() + _START_TIMEOUT_S
+        while "Ray runtime started" not in node.output():
+            if node.popen.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"ray start {' '.join(args[:2])} did not start: {node.output()[-2000:]}")
+            time.sleep(0.2)
+        return node
+
+    def add_worker(self) -> Process:
+        """One more node of 1 CPU; returns once the cluster counts its CPU."""
+        node = self._start(["--address", self.address])
+        self.wait_for_cpus(sum(1 for n in self.nodes if n.popen.poll() is None))
+        return node
+
+    def wait_for_cpus(self, cpus: int) -> None:
+        deadline = time.monotonic() + _START_TIMEOUT_S
+        while True:
+            status = subprocess.run([RAY, "status", "--address", self.address], env={**os.environ, **self.env},
+                                    capture_output=True, text=True, timeout=60).stdout
+            if f"/{cpus:.1f} CPU" in status:
+                return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the cluster never counted {cpus} CPUs: {status[-1500:]}")
+            time.sleep(0.5)
+
+    @staticmethod
+    def kill(node: Process) -> None:
+        """SIGKILL of the node and all it started, its running flights among them: a node lost,
+        as a crashed host."""
+        _kill_group(node)
+        node.stop(timeout_s=5.0)
+
+    def stop(self) -> None:
+        """Every node ended, with all it started (``ray start`` leaves its raylet to a SIGTERM)."""
+        for node in reversed(self.nodes):
+            victims = _descendants(node.popen.pid)
+            node.stop(timeout_s=5.0)
+            for pid in victims:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process under ``pid`` (Ray's task workers run in process groups of their own)."""
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        children = parents.get(todo.pop(), [])
+        out += children
+        todo += children
+    return out
+
+
+def _kill_group(node: Process) -> None:
+    """SIGKILL of the node's process group and of every process under it."""
+    victims = _descendants(node.popen.pid)
+    try:
+        os.killpg(node.popen.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    for pid in victims:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+@contextmanager
+def ray_cluster():
+    """A head of 1 CPU (add workers with :meth:`RayCluster.add_worker`), ended with every node."""
+    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    cluster = None
+    try:
+        cluster = RayCluster(temp_dir)
+        yield cluster
+    finally:
+        if cluster is not None:
+            cluster.stop()
+        shutil.rmtree(temp_dir, ignore_errors=True)
