@@ -4,6 +4,8 @@
 #                        computer (x86-64 or arm64); no shell, no harness; <= 350 MB
 #   --target sitl        ibvs-sitl: everything (ibvs-sitl, sitl-plant, ibvs-companion, the recorder
 #                        of docker/compose.yaml), for SITL runs and CI
+#   --target cluster     ibvs-cluster: the SITL image with Ray, the head and workers of a study
+#                        (docker/compose.yaml profile "cluster"; docker/build.sh --cluster)
 #
 #   docker/build.sh                                   # both, here (local base, prefetched wheels)
 #   docker/build.sh --platform linux/arm64            # the companion image for arm64 (qemu-user-static)
@@ -83,3 +85,18 @@ HEALTHCHECK --interval=3s --timeout=15s --start-period=60s --retries=3 \
     CMD python3 -m ibvs_common.health /tmp/status.json --max-age 10
 STOPSIGNAL SIGTERM
 CMD ["ibvs-companion", "--status-file", "/tmp/status.json"]
+
+# the cluster image: the SITL image with Ray and pyarrow (the cluster extra), for the Ray head and
+# workers of docker/compose.yaml's profile "cluster" and a user's own cluster (KubeRay, ray start);
+# last in the file, so that building the other targets never reaches it
+FROM sitl AS cluster
+USER root
+COPY docker/wheels/cluster /wheels/cluster
+RUN if ls /wheels/cluster/*.whl >/dev/null 2>&1; then set -- --no-index --find-links /wheels/cluster; else set --; fi \
+ && /opt/ibvs/bin/pip install --no-cache-dir "$@" "ray[client]>=2.9" "pyarrow>=14" \
+ && rm -rf /wheels && find /opt/ibvs -name __pycache__ -prune -exec rm -rf {} +
+USER ibvs
+# healthy = a Ray node of this container answers (the head: its GCS; a worker: the head it joined)
+HEALTHCHECK --interval=3s --timeout=20s --start-period=60s --retries=5 \
+    CMD ["sh", "-c", "ray health-check --address \"${RAY_HEAD:-127.0.0.1}:6379\""]
+CMD ["ray", "start", "--head", "--block", "--port", "6379", "--disable-usage-stats"]

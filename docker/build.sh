@@ -3,6 +3,7 @@
 #
 #   docker/build.sh                          # ibvs-companion:local (slim) and ibvs-sitl:local (full)
 #   docker/build.sh --platform linux/arm64   # ibvs-companion:arm64, the slim image for arm64 computers
+#   docker/build.sh --cluster                # also ibvs-cluster:local (the SITL image with Ray)
 #   BASE_IMAGE=python:3.11-slim docker/build.sh   # with a registry: a public base, wheels still prefetched
 #
 # No registry: the base is debootstrapped from Debian (for arm64 through qemu-user-static and binfmt,
@@ -21,7 +22,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 platform=""
+cluster=""
 if [ "${1:-}" = "--platform" ]; then platform="${2:?--platform needs linux/amd64 or linux/arm64}"; fi
+if [ "${1:-}" = "--cluster" ]; then cluster=1; fi
 arch="$(dpkg --print-architecture 2>/dev/null || echo amd64)"
 case "$platform" in
     "" | "linux/$arch") platform="" ;;
@@ -41,6 +44,7 @@ if [ -n "$platform" ]; then
 else
     COMPANION_IMAGE="${COMPANION_IMAGE:-ibvs-companion:local}"
     SITL_IMAGE="${SITL_IMAGE:-ibvs-sitl:local}"
+    CLUSTER_IMAGE="${CLUSTER_IMAGE:-ibvs-cluster:local}"
 fi
 started=$(date +%s)
 step_started=$started
@@ -94,7 +98,7 @@ if [ -z "${BASE_IMAGE:-}" ]; then
 fi
 
 step "wheels into docker/wheels (host pip)"
-rm -rf docker/wheels && mkdir -p docker/wheels/deps docker/wheels/project
+rm -rf docker/wheels && mkdir -p docker/wheels/deps docker/wheels/project docker/wheels/cluster
 if [ -n "$platform" ]; then  # the companion's wheels for that platform (every one has a manylinux wheel)
     python3 -m pip wheel -q --no-deps --wheel-dir docker/wheels/project . >/dev/null
     grep -vE '^\s*(#|$)' docker/companion-requirements.txt | xargs python3 -m pip download -q --no-deps \
@@ -103,6 +107,7 @@ if [ -n "$platform" ]; then  # the companion's wheels for that platform (every o
 else
     python3 -m pip wheel -q --wheel-dir docker/wheels/deps . >/dev/null
     mv docker/wheels/deps/ibvs_companion-*.whl docker/wheels/project/  # its own layer: the deps' layer stays cached
+    if [ -n "$cluster" ]; then python3 -m pip download -q --dest docker/wheels/cluster "ray[client]>=2.9" "pyarrow>=14" >/dev/null; fi
 fi
 
 size() { docker image inspect -f '{{.Size}}' "$1" | awk '{printf "%.0f MB", $1/1e6}'; }
@@ -114,6 +119,11 @@ if [ -z "$platform" ]; then
     step "image $SITL_IMAGE (--target sitl) from $BASE_IMAGE"
     docker_build sitl "$SITL_IMAGE"
     echo "build.sh: $SITL_IMAGE: $(size "$SITL_IMAGE")" >&2
+fi
+if [ -n "$cluster" ]; then
+    step "image $CLUSTER_IMAGE (--target cluster) from $SITL_IMAGE's stages"
+    docker_build cluster "$CLUSTER_IMAGE"
+    echo "build.sh: $CLUSTER_IMAGE: $(size "$CLUSTER_IMAGE")" >&2
 fi
 step ""
 echo "build.sh: built in $(( $(date +%s) - started )) s" >&2

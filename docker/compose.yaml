@@ -55,5 +55,58 @@ services:
     depends_on:
       plant: {condition: service_healthy}
 
+  # profile "cluster": a study on a Ray cluster in containers, a head and N workers from the
+  # cluster image (docker/build.sh --cluster), the study's driver exiting with the study
+  #
+  #   RAY_AUTH_TOKEN=$(python3 -c 'import secrets; print(secrets.token_hex(32))') STUDY="case6 --runs 50" \
+  #     docker-compose -f docker/compose.yaml --profile cluster up --scale worker=2 \
+  #     --abort-on-container-exit --exit-code-from study ray-head worker study
+  #
+  # The table and summary.png go to RUNS_DIR/studies/sweep-<case>-<time>/. The head runs no
+  # flights (0 CPUs); each worker takes one at a time (WORKER_CPUS). The study's driver is not a
+  # Ray node, so it connects through Ray Client (ray://ray-head:10001).
+  ray-head:
+    <<: *service
+    image: ${CLUSTER_IMAGE:-ibvs-cluster:local}
+    profiles: [cluster]
+    command: ["ray", "start", "--head", "--block", "--port", "6379", "--num-cpus", "0", "--include-dashboard", "false",
+              "--disable-usage-stats", "--object-store-memory", "100000000"]
+    environment: &ray-env
+      RAY_AUTH_TOKEN: ${RAY_AUTH_TOKEN:-}   # Ray refuses to start without one
+      RAY_USAGE_STATS_ENABLED: "0"
+      RAY_HEAD: ray-head
+    shm_size: 256m
+
+  worker:
+    <<: *service
+    image: ${CLUSTER_IMAGE:-ibvs-cluster:local}
+    profiles: [cluster]
+    command: ["sh", "-c", "exec ray start --block --address ray-head:6379 --num-cpus $${WORKER_CPUS:-1} --disable-usage-stats --object-store-memory 100000000"]
+    environment:
+      <<: *ray-env
+      WORKER_CPUS: ${WORKER_CPUS:-1}
+    shm_size: 256m
+    depends_on:
+      ray-head: {condition: service_healthy}
+
+  study:
+    <<: *service
+    image: ${CLUSTER_IMAGE:-ibvs-cluster:local}
+    profiles: [cluster]
+    user: root                 # only to create the study folder in the host's RUNS_DIR; runs as ibvs
+    entrypoint: ["sh", "-c"]
+    command:
+      - >-
+        mkdir -p /runs/studies && chown ibvs /runs/studies &&
+        exec setpriv --reuid=ibvs --regid=ibvs --init-groups --reset-env env PATH=/opt/ibvs/bin:/usr/bin
+        RAY_AUTH_TOKEN="$$RAY_AUTH_TOKEN" RAY_USAGE_STATS_ENABLED=0
+        ibvs-sitl sweep $$STUDY --cluster ray://ray-head:10001 --out /runs/studies
+    environment:
+      <<: *ray-env
+      STUDY: ${STUDY:-case6 --runs 50}
+    healthcheck: {disable: true}
+    depends_on:
+      ray-head: {condition: service_healthy}
+
 networks:
   sitl: {}

@@ -182,7 +182,7 @@ def fly(flight: Flight) -> dict:
         moved = dict(settings).get("start.position_m", start)
         row.update(zip(("start_x_m", "start_y_m", "start_z_m"), moved), start_offset_m=math.dist(moved, start),
                    gain_scale=scale, **{k: summary[k] for k in RESULT_COLUMNS[:-1]}, diverged=diverged)
-    except (ConfigError, ValueError) as exc:
+    except ConfigError as exc:
         row["error"] = f"bad case: {exc}"
     except Exception as exc:  # noqa: BLE001 - any flight's failure is its row, not the study's end
         row["error"] = f"{type(exc).__name__}: {exc}"

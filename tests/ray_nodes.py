@@ -29,30 +29,35 @@ _START_TIMEOUT_S = 120.0
 """A node's start on a busy 2-core host (5-10 s idle)."""
 
 
-def _node_ports() -> list[str]:
+def _node_ports(cpus: int = 1) -> list[str]:
     args = []
     for flag in ("--node-manager-port", "--object-manager-port", "--dashboard-agent-listen-port", "--dashboard-agent-grpc-port",
                  "--runtime-env-agent-port", "--metrics-export-port"):
         args += [flag, str(free_tcp_port())]
-    return args + ["--num-cpus", "1", "--object-store-memory", str(100 * 1024 * 1024), "--node-ip-address", "127.0.0.1",
+    return args + ["--num-cpus", str(cpus), "--object-store-memory", str(100 * 1024 * 1024), "--node-ip-address", "127.0.0.1",
                    "--disable-usage-stats"]
 
 
 class RayCluster:
-    """The head's address (``127.0.0.1:PORT``), the environment a driver needs (the token), and
+    """The head's address (``127.0.0.1:PORT``, its GCS) and Ray Client address
+    (``ray://127.0.0.1:PORT``), the environment a driver needs (the token), and
     :meth:`add_worker` / :meth:`kill` of nodes."""
 
-    def __init__(self, temp_dir: str):
+    def __init__(self, temp_dir: str, head_cpus: int = 1):
         self.temp_dir = temp_dir
         self.env = {"RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_USAGE_STATS_ENABLED": "0"}
         self.port = free_tcp_port()
         self.address = f"127.0.0.1:{self.port}"
+        self.client_port = free_tcp_port()
+        self.client_address = f"ray://127.0.0.1:{self.client_port}"
         self.nodes: list[Process] = []
-        self._start(["--head", "--port", str(self.port), "--ray-client-server-port", str(free_tcp_port()),
-                     "--include-dashboard", "false", "--dashboard-port", str(free_tcp_port()), "--temp-dir", temp_dir])
+        self.cpus = head_cpus
+        self._start(["--head", "--port", str(self.port), "--ray-client-server-port", str(self.client_port),
+                     "--include-dashboard", "false", "--dashboard-port", str(free_tcp_port()), "--temp-dir", temp_dir],
+                    head_cpus)
 
-    def _start(self, args: list[str]) -> Process:
-        node = Process([RAY, "start", "--block", *args, *_node_ports()], env=self.env)
+    def _start(self, args: list[str], cpus: int = 1) -> Process:
+        node = Process([RAY, "start", "--block", *args, *_node_ports(cpus)], env=self.env)
         self.nodes.append(node)
         deadline = time.monotonic() + _START_TIMEOUT_S
         while "Ray runtime started" not in node.output():
@@ -64,7 +69,8 @@ class RayCluster:
     def add_worker(self) -> Process:
         """One more node of 1 CPU; returns once the cluster counts its CPU."""
         node = self._start(["--address", self.address])
-        self.wait_for_cpus(sum(1 for n in self.nodes if n.popen.poll() is None))
+        self.cpus += 1
+        self.wait_for_cpus(self.cpus)
         return node
 
     def wait_for_cpus(self, cpus: int) -> None:
@@ -78,12 +84,12 @@ class RayCluster:
                 raise RuntimeError(f"the cluster never counted {cpus} CPUs: {status[-1500:]}")
             time.sleep(0.5)
 
-    @staticmethod
-    def kill(node: Process) -> None:
-        """SIGKILL of the node and all it started, its running flights among them: a node lost,
-        as a crashed host."""
+    def kill(self, node: Process) -> None:
+        """SIGKILL of a worker node and all it started, its running flights among them: a node
+        lost, as a crashed host."""
         _kill_group(node)
         node.stop(timeout_s=5.0)
+        self.cpus -= 1
 
     def stop(self) -> None:
         """Every node ended, with all it started (``ray start`` leaves its raylet to a SIGTERM)."""
@@ -129,14 +135,17 @@ def _kill_group(node: Process) -> None:
 
 
 @contextmanager
-def ray_cluster():
-    """A head of 1 CPU (add workers with :meth:`RayCluster.add_worker`), ended with every node."""
-    temp_dir = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+def ray_cluster(head_cpus: int = 1, temp_dir: str | None = None):
+    """A head of ``head_cpus`` CPUs (add workers with :meth:`RayCluster.add_worker`), ended with
+    every node; ``temp_dir``: Ray's session folder (default: a new one, removed at the end; Ray's
+    own /tmp/ray is where ``--cluster auto`` looks)."""
+    folder = temp_dir or tempfile.mkdtemp(prefix="ray", dir="/tmp")
     cluster = None
     try:
-        cluster = RayCluster(temp_dir)
+        cluster = RayCluster(folder, head_cpus)
         yield cluster
     finally:
         if cluster is not None:
             cluster.stop()
-        shutil.rmtree(temp_dir, ignore_errors=True)
+        if temp_dir is None:
+            shutil.rmtree(folder, ignore_errors=True)

@@ -29,14 +29,15 @@ def engine_missing() -> str | None:
 
 @pytest.fixture(scope="session")
 def images() -> dict[str, str]:
-    """Both images of docker/Dockerfile, built by docker/build.sh: {"companion": tag, "sitl": tag}."""
+    """The images of docker/Dockerfile, built by docker/build.sh --cluster: {"companion": tag, "sitl":
+    tag, "cluster": tag}."""
     reason = engine_missing()
     if reason:
         pytest.skip(reason)
-    proc = subprocess.run(["bash", str(ROOT / "docker" / "build.sh")], capture_output=True, text=True, timeout=1800)
+    proc = subprocess.run(["bash", str(ROOT / "docker" / "build.sh"), "--cluster"], capture_output=True, text=True, timeout=1800)
     assert proc.returncode == 0, proc.stderr[-3000:]
     print("\n".join(line for line in proc.stderr.splitlines() if not line.startswith("build.sh:   ")))
-    return {"companion": "ibvs-companion:local", "sitl": "ibvs-sitl:local"}
+    return {"companion": "ibvs-companion:local", "sitl": "ibvs-sitl:local", "cluster": "ibvs-cluster:local"}
 
 
 @contextmanager

@@ -37,19 +37,28 @@ def cluster():
         yield c
 
 
-def test_a_20_flight_study_on_a_ray_head_and_worker_gives_the_local_pools_table_to_the_digit(cluster, tmp_path):
-    local = _sweep(tmp_path / "local")
-    assert local.returncode == 0, local.stderr
-    on_cluster = _sweep(tmp_path / "cluster", "--cluster", cluster.address, env=_env(cluster))
+@pytest.fixture(scope="module")
+def local_table(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    proc = _sweep(out)
+    assert proc.returncode == 0, proc.stderr
+    return next(out.glob("sweep-case6-*"))
+
+
+@pytest.mark.parametrize("via", ["gcs", "ray client"])
+def test_a_20_flight_study_on_a_ray_head_and_worker_gives_the_local_pools_table_to_the_digit(cluster, local_table, tmp_path, via):
+    # the GCS address from this host, a node of the cluster; Ray Client's from anywhere
+    address = cluster.address if via == "gcs" else cluster.client_address
+    on_cluster = _sweep(tmp_path, "--cluster", address, env=_env(cluster))
     assert on_cluster.returncode == 0, on_cluster.stderr
-    assert f"Ray cluster {cluster.address}" in on_cluster.stdout
-    tables = [next((tmp_path / where).glob("sweep-case6-*")) for where in ("local", "cluster")]
-    texts = [(t / "results.csv").read_text() for t in tables]
-    assert len(read_csv(tables[0] / "results.csv")) == 20
-    assert texts[0] == texts[1]  # every digit of every row, the commands included
+    assert f"Ray cluster {address}" in on_cluster.stdout
+    table = next(tmp_path.glob("sweep-case6-*"))
+    assert len(read_csv(local_table / "results.csv")) == 20
+    # every digit of every row, the commands included
+    assert (table / "results.csv").read_text() == (local_table / "results.csv").read_text()
     import pyarrow.parquet as pq
 
-    assert pq.read_table(tables[0] / "results.parquet").equals(pq.read_table(tables[1] / "results.parquet"))
+    assert pq.read_table(table / "results.parquet").equals(pq.read_table(local_table / "results.parquet"))
 
 
 @pytest.mark.parametrize("retries", [3, 0])
