@@ -76,6 +76,12 @@ services:
       RAY_USAGE_STATS_ENABLED: "0"
       RAY_HEAD: ray-head
     shm_size: 256m
+    healthcheck:               # its GCS, and Ray Client's port, which opens a few seconds later
+      test: ["CMD-SHELL", "ray health-check --address ray-head:6379 && python3 -c \"import socket; socket.create_connection(('127.0.0.1', 10001), 5)\""]
+      interval: 3s
+      timeout: 20s
+      start_period: 60s
+      retries: 5
 
   worker:
     <<: *service

@@ -249,10 +249,7 @@ def _sweep(args, parser) -> int:
     try:
         summary, folder = run_study(spec, folder, args.workers, args.cluster, args.max_retries,
                                     lambda done, failed, total, eta: bar.update(done, note=f"{failed} failed, {eta_text(eta)}"))
-    except ClusterUnavailable as exc:
-        print(f"ibvs-sitl: {exc}", file=sys.stderr)
-        return 2
-    except ConfigError as exc:
+    except (ClusterUnavailable, ConfigError) as exc:
         print(f"ibvs-sitl: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

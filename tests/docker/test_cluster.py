@@ -17,7 +17,7 @@ def test_the_cluster_profile_runs_a_50_flight_study_on_two_worker_containers(pro
     proc = p.compose("--profile", "cluster", "up", "--scale", "worker=2", "--abort-on-container-exit",
                      "--exit-code-from", "study", "ray-head", "worker", "study", timeout=900)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
-    assert "Ray cluster ray-head:6379" in proc.stdout
+    assert "Ray cluster ray://ray-head:10001" in proc.stdout
     folder = next((p.runs / "studies").glob("sweep-case6-*"))
     rows = read_csv(folder / "results.csv")
     assert sorted(r["run"] for r in rows) == list(range(50)) and not any(r["error"] for r in rows)
