@@ -26,8 +26,9 @@ class Progress:
         self.label, self.total_s, self.show, self.unit = label, total_s, show, unit
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
+        self._digits = 0 if unit == "runs" else 1  # runs are whole
         self.bar = tqdm(total=total_s, unit=unit, file=self.stream, disable=not (show and self.tty), mininterval=0.2,
-                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} " + unit + " [{elapsed}{postfix}]") if self.tty else None
+                        bar_format="{l_bar}{bar}| {n:." + str(self._digits) + "f}/{total:.0f} " + unit + " [{elapsed}{postfix}]") if self.tty else None
         self._next_line = time.monotonic() + LINE_EVERY_S
         self.sim_s = 0.0
 
@@ -47,7 +48,7 @@ class Progress:
             self._next_line = time.monotonic() + LINE_EVERY_S
             speed = (f", {rtf:.2f}x real time" if rtf is not None else "") + (f"; {note}" if note else "")
             share = 100.0 * self.sim_s / self.total_s if self.total_s else 0.0
-            print(f"progress: {self.label} {self.sim_s:.1f}/{self.total_s:g} {self.unit} ({share:.0f}%){speed}", file=self.stream, flush=True)
+            print(f"progress: {self.label} {self.sim_s:.{self._digits}f}/{self.total_s:g} {self.unit} ({share:.0f}%){speed}", file=self.stream, flush=True)
 
     def close(self) -> None:
         if self.bar is not None:
