@@ -2,9 +2,11 @@
 
 ``address`` is what :func:`ray.init` takes: ``auto`` (the cluster this host is a node of: ``ray
 start`` ran here), ``HOST:PORT`` (the head's GCS, also from a node only: a driver needs a raylet
-beside it), ``ray://HOST:10001`` (Ray Client, from anywhere), or None to read ``RAY_ADDRESS``. Each flight is one task of one CPU; a task whose worker dies (a killed process,
-a lost node) is retried elsewhere up to ``max_retries`` times by Ray itself, and a flight that
-raises is a failed row made by :func:`~ibvs_sitl.study.fly`, so neither loses the study. Rows
+beside it), ``ray://HOST:10001`` (Ray Client, from anywhere), or None to read ``RAY_ADDRESS``.
+
+Each flight is one task of one CPU; a task whose worker dies (a killed process, a lost node) is
+retried elsewhere up to ``max_retries`` times by Ray itself, and a flight that raises is a failed
+row made by :func:`~ibvs_sitl.study.fly`, so neither loses the study. Rows
 come back as they finish; closing the iterator (Ctrl-C) cancels the flights not done yet.
 Workers import the project: install it on every node (the project's image does).
 """
