@@ -84,6 +84,18 @@ class RayCluster:
                 raise RuntimeError(f"the cluster never counted {cpus} CPUs: {status[-1500:]}")
             time.sleep(0.5)
 
+    def running(self, node: Process, task: str) -> bool:
+        """Whether ``node`` runs a task of the function ``task`` now (Ray titles the worker
+        process ``ray::<function>`` while it runs one, ``ray::IDLE`` between tasks)."""
+        for pid in _descendants(node.popen.pid):
+            try:
+                title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0", 1)[0]
+            except OSError:
+                continue
+            if title == f"ray::{task}".encode():
+                return True
+        return False
+
     def kill(self, node: Process) -> None:
         """SIGKILL of a worker node and all it started, its running flights among them: a node
         lost, as a crashed host."""

@@ -64,15 +64,16 @@ def test_a_20_flight_study_on_a_ray_head_and_worker_gives_the_local_pools_table_
 @pytest.mark.parametrize("retries", [3, 0])
 def test_a_worker_killed_mid_study_loses_no_flight_and_without_retries_its_flights_are_failed_rows(cluster, tmp_path, retries):
     worker = cluster.add_worker()  # one more worker, killed once the study is under way
-    # longer flights (8 s each): the kill finds one running on that worker
+    # longer flights (8 s each), so that the kill comes well inside one
     proc = subprocess.Popen([sys.executable, "-m", "ibvs_sitl.cli", "sweep", *STUDY, "--set", "case.duration_s=8",
                              "--out", str(tmp_path), "--cluster", cluster.address, "--max-retries", str(retries)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(cluster))
     try:
         deadline = time.monotonic() + 300
-        while not any(len(read_csv(f)) >= 3 for f in tmp_path.glob("sweep-*/results.csv")):
+        # mid-study (a row written) and while that worker flies one: an idle worker's loss loses nothing
+        while not (any(read_csv(f) for f in tmp_path.glob("sweep-*/results.csv")) and cluster.running(worker, "fly")):
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() is not None else "no rows"
-            time.sleep(0.2)
+            time.sleep(0.1)
         cluster.kill(worker)
         out, err = proc.communicate(timeout=600)
     finally:
