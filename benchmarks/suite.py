@@ -6,7 +6,8 @@ Prints the machine, then one table per benchmark, each row with its baseline mea
 run and the ratio to it:
 
 * lockstep Case 1 (two processes, ``ibvs-sitl run``): 250 Hz (the default for body rates) and
-  1 kHz setpoints on one CPU,
+  1 kHz setpoints on one CPU, and 250 Hz through the realistic camera (``benchmarks/case1-camera.toml``:
+  lens, motion blur, noise, vignetting, a cloud, JPEG),
   against 1 kHz with the processes wherever the OS puts them (the old default), with the
   convergence each run reached (<= 5 cm and <= 0.02 rad by 20 s is the bar);
 * in-process Case 1 at 1 kHz and 250 Hz (the default), against 1 kHz;
@@ -48,6 +49,7 @@ from sitl_plant.flight_controller import Mode, RateSetpoint  # noqa: E402
 from sitl_plant.plant import Plant  # noqa: E402
 
 CASE1 = configs_dir() / "cases" / "case1.toml"
+CAMERA_CASE = Path(__file__).resolve().parent / "case1-camera.toml"
 
 
 def machine() -> str:
@@ -88,9 +90,9 @@ def table(title: str, header: tuple[str, ...], rows: list[tuple]) -> None:
         print("| " + " | ".join(str(v) for v in row) + " |")
 
 
-def lockstep(rate_hz: float, cpu: int | None, seconds: float) -> dict:
+def lockstep(rate_hz: float, cpu: int | None, seconds: float, case: str = "case1") -> dict:
     with tempfile.TemporaryDirectory() as out:
-        args = [sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--json", "--no-progress", "--duration", str(seconds),
+        args = [sys.executable, "-m", "ibvs_sitl.cli", "run", case, "--json", "--no-progress", "--duration", str(seconds),
                 "--control-rate", str(rate_hz), "--out", out]
         if cpu is not None:
             args += ["--cpu", str(cpu)]
@@ -101,9 +103,10 @@ def lockstep(rate_hz: float, cpu: int | None, seconds: float) -> dict:
 def sitl_rows(seconds: float) -> list[tuple]:
     base = lockstep(1000, -1, seconds)
     rows = []
-    for name, rate, cpu in (("1 kHz, placed anywhere (baseline)", 1000, -1), ("1 kHz, one CPU", 1000, None),
-                            ("250 Hz, one CPU (the default)", 250, None)):
-        s = base if cpu == -1 else lockstep(rate, cpu, seconds)
+    for name, rate, cpu, case in (("1 kHz, placed anywhere (baseline)", 1000, -1, "case1"), ("1 kHz, one CPU", 1000, None, "case1"),
+                                  ("250 Hz, one CPU (the default)", 250, None, "case1"),
+                                  ("250 Hz, one CPU, the realistic camera (case1-camera.toml)", 250, None, str(CAMERA_CASE))):
+        s = base if cpu == -1 else lockstep(rate, cpu, seconds, case)
         rows.append((name, f"{s['real_time_factor']:.2f}x", f"{s['real_time_factor'] / base['real_time_factor']:.2f}",
                      s["converged"], f"{100 * s['final_position_error_m']:.1f} cm", f"{s['final_yaw_error_rad']:.4f} rad"))
     return rows

@@ -18,13 +18,15 @@ A real camera's picture, each part off by default (the paper's cases stay ideal)
 ``[camera] distortion`` draws the lens (:mod:`sitl_plant.lens`); ``exposure_s`` integrates the
 view over the exposure along the vehicle's motion (the views from ``blur_samples`` poses spread
 evenly over an exposure centred on the frame's stamp, moved by the body's velocity and rates,
-averaged: :meth:`Renderer._blurred`); ``lighting_steps``, ``vignetting``, ``auto_exposure`` and ``full_well_e`` make the
+averaged: :meth:`Renderer._blurred`; as few as keep them 0.5 px apart, so a still view is drawn
+once); ``lighting_steps``, ``vignetting``, ``auto_exposure`` and ``full_well_e`` make the
 sensor's grey levels (:mod:`sitl_plant.exposure`). Rolling shutter is not modelled: every row
 sees the same exposure window (a global shutter).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -33,12 +35,16 @@ import numpy as np
 from ibvs_common.frames import quat_integrate, quat_to_matrix
 from ibvs_common.intrinsics import CameraIntrinsics
 from sitl_plant.camera import PinholeCamera
-from sitl_plant.exposure import light_at, sensor_noise, vignette
+from sitl_plant.exposure import NoisePool, light_at, sensor_noise, vignette
 from sitl_plant.lens import Lens
 from sitl_plant.tags import TagPainter
 from sitl_plant.world import Clutter, Landmarks
 
 __all__ = ["RenderSettings", "Renderer"]
+
+_BLUR_STEP_PX = 0.5
+"""The blur's poses are spread at most this far apart in the image (px): finer sampling changes
+the mean view by less than its bilinear resampling does."""
 
 _BLUR_MARGIN_PX = 24
 """The picture drawn reaches this far past the view when motion blur moves it (px; 1 m/s and
@@ -121,6 +127,7 @@ class Renderer:
             self.tags = TagPainter(marks.marker, marks.ids, marks.array, marks.tag_size_m, settings.landmark_grey, settings.supersample)
         self._vignette = (vignette(camera.width_px, camera.height_px, camera.cx_px, camera.cy_px, settings.vignetting)
                           if settings.vignetting > 0 else None)
+        self._noise = NoisePool(settings.texture_seed) if settings.full_well_e > 0 or settings.pixel_noise > 0 else None
 
     def _make_texture(self) -> np.ndarray:
         s = self.settings
@@ -177,9 +184,9 @@ class Renderer:
         if self._vignette is not None:
             img *= self._vignette
         if s.full_well_e > 0:
-            img = sensor_noise(img, s.full_well_e, s.pixel_noise, rng)
+            img = sensor_noise(img, s.full_well_e, s.pixel_noise, self._noise.normal(img.shape, rng))
         elif s.pixel_noise > 0:
-            img += rng.normal(0.0, s.pixel_noise, img.shape).astype(np.float32)
+            img += np.float32(s.pixel_noise) * self._noise.normal(img.shape, rng)
         return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
     def _blurred(self, img: np.ndarray, position_m: np.ndarray, quat: np.ndarray, velocity_m_s: np.ndarray,
@@ -191,11 +198,27 @@ class Renderer:
         s = self.settings
         K = self._intrinsics
         plane_from_image = np.linalg.inv(K @ self._plane_to_camera(position_m, quat))
+
+        def moved(dt: float) -> np.ndarray:  # the view dt (s) from the stamp, from this one
+            return K @ self._plane_to_camera(position_m + velocity_m_s * dt, quat_integrate(quat, omega_rad_s, dt)) @ plane_from_image
+
+        # as many poses as keep them <= _BLUR_STEP_PX apart, at most blur_samples: none for a
+        # still view, where the mean of the views is this one
+        samples = min(s.blur_samples, math.ceil(self._travel_px(moved(-s.exposure_s / 2), moved(s.exposure_s / 2)) / _BLUR_STEP_PX))
+        if samples <= 1:
+            return img
         total = np.zeros_like(img)
-        for dt in ((np.arange(s.blur_samples) + 0.5) / s.blur_samples - 0.5) * s.exposure_s:
-            H = K @ self._plane_to_camera(position_m + velocity_m_s * dt, quat_integrate(quat, omega_rad_s, dt)) @ plane_from_image
-            total += cv2.warpPerspective(img, H, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return total / np.float32(s.blur_samples)
+        for dt in ((np.arange(samples) + 0.5) / samples - 0.5) * s.exposure_s:
+            total += cv2.warpPerspective(img, moved(dt), (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_REPLICATE)
+        return total / np.float32(samples)
+
+    def _travel_px(self, first: np.ndarray, last: np.ndarray) -> float:
+        """How far (px) the view's corners and centre move between two homographies of it."""
+        w, h = self.view.width_px - 1, self.view.height_px - 1
+        points = np.array([[0, 0, 1], [w, 0, 1], [0, h, 1], [w, h, 1], [w / 2, h / 2, 1]], dtype=float).T
+        a, b = first @ points, last @ points
+        return float(np.max(np.hypot(*(a[:2] / a[2] - b[:2] / b[2]))))
 
     def _plane_to_camera(self, position_m: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(3, 3): world (X, Y, 1) on z = 0 -> camera coordinates."""

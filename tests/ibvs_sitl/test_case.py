@@ -7,7 +7,7 @@ import pytest
 
 from ibvs_common.tomlconfig import ConfigError
 from ibvs_sitl.case import load_case
-from tests.conftest import CASES
+from tests.conftest import CASES, ROOT
 
 
 @pytest.mark.parametrize("n", range(1, 8))
@@ -90,7 +90,6 @@ def test_missing_file_is_a_config_error(tmp_path):
 
 def test_plant_config_file_loads_and_rejects_unknown_keys(tmp_path):
     from sitl_plant.config import load_plant_config
-    from tests.conftest import ROOT
 
     config = load_plant_config(ROOT / "configs" / "plant.toml")
     assert config.clock.mode == "realtime" and config.rotors.max_thrust_n == 6.0
@@ -135,3 +134,13 @@ def test_a_case_sets_the_plants_camera_model_and_the_companion_follows_it():
     assert (companion.detection.method, companion.detection.family, companion.detection.ids) == ("tags", "apriltag_36h11", (0, 1, 2, 3))
     plain = companion_config_for(load_case(CASES / "case1.toml"))
     assert plain.detection.method == "blobs" and plain.zenoh.encoding == "raw"
+
+
+def test_the_benchmarks_realistic_case1_is_case1_through_the_camera_model():
+    from ibvs_sitl.run_configs import plant_config_for
+
+    camera_case, case1 = load_case(ROOT / "benchmarks" / "case1-camera.toml"), load_case(CASES / "case1.toml")
+    plant = plant_config_for(camera_case)
+    assert camera_case.landmarks == case1.landmarks and camera_case.start == case1.start
+    assert plant.camera.distortion[0] == -0.20 and plant.render.exposure_s == 0.008 and plant.render.full_well_e == 6000.0
+    assert plant.frames.encoding == "jpeg"

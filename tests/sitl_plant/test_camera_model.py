@@ -13,7 +13,7 @@ import pytest
 from companion.detection import BlobDetector
 from companion.vision import Intrinsics
 from ibvs_common.frames import quat_from_euler, quat_integrate
-from sitl_plant.exposure import AutoExposure, light_at, sensor_noise, vignette
+from sitl_plant.exposure import AutoExposure, NoisePool, light_at, sensor_noise, vignette
 from sitl_plant.render import Renderer, RenderSettings
 
 
@@ -83,6 +83,34 @@ def test_motion_blur_is_the_mean_view_over_the_exposure_centred_on_the_stamp(cas
     assert np.abs(centroids - BlobDetector().detect(still)).max() < 0.15  # px: centred on the stamp, no lag
 
 
+def test_the_blur_takes_as_few_poses_as_keep_them_half_a_pixel_apart_and_matches_a_dense_integral(case1):
+    blur = Renderer(case1.camera, case1.landmarks.array, RenderSettings(exposure_s=0.02, blur_samples=32))
+    sharp = Renderer(case1.camera, case1.landmarks.array)
+    velocity, rates = np.array([0.0, 0.1, 0.0]), np.array([0.15, 0.0, 0.1])  # ~1.5 px of travel: 3-4 poses
+    image = blur.render(*POSE, velocity_m_s=velocity, omega_rad_s=rates).astype(float)
+    dense = np.mean([sharp.render(POSE[0] + velocity * dt, quat_integrate(POSE[1], rates, dt)).astype(float)
+                     for dt in (np.arange(32) + 0.5) / 32 * 0.02 - 0.01], axis=0)
+    error = np.abs(image - dense)
+    assert error.mean() < 0.2 and np.percentile(error, 99) < 6, (error.mean(), np.percentile(error, 99))
+    detect = BlobDetector().detect
+    assert np.abs(detect(image.astype(np.uint8)) - detect(np.rint(dense).astype(np.uint8))).max() < 0.05
+    # a view that moves less than half a pixel over the exposure is drawn once: the sharp frame
+    slow = blur.render(*POSE, velocity_m_s=velocity / 20, omega_rad_s=rates / 20)
+    assert np.array_equal(slow, sharp.render(*POSE))
+
+
+def test_the_noise_pool_gives_each_frame_independent_samples_placed_by_its_own_rng():
+    pool = NoisePool(seed=3)
+    a = pool.normal((240, 320), np.random.default_rng((7, 1)))
+    b = pool.normal((240, 320), np.random.default_rng((7, 2)))
+    assert np.array_equal(a, pool.normal((240, 320), np.random.default_rng((7, 1))))  # seeded: the same frame again
+    assert abs(a.mean()) < 0.01 and abs(a.std() - 1) < 0.01
+    assert abs(np.corrcoef(a.ravel(), b.ravel())[0, 1]) < 0.02
+    assert abs(np.corrcoef(a[:, :-1].ravel(), a[:, 1:].ravel())[0, 1]) < 0.02  # neighbours independent
+    with pytest.raises(ValueError, match="pool larger"):
+        NoisePool(size=1000).normal((40, 40), np.random.default_rng())
+
+
 def test_a_lighting_step_darkens_the_frame_and_auto_exposure_restores_it_within_a_few_frames(case1):
     settings = RenderSettings(lighting_steps=((1.0, 0.5),))
     renderer = Renderer(case1.camera, case1.landmarks.array, settings)
@@ -104,7 +132,7 @@ def test_vignetting_and_sensor_noise_follow_their_formulas():
     rng = np.random.default_rng(0)
     for grey in (20.0, 200.0):
         flat = np.full((400, 400), grey, np.float32)
-        noisy = sensor_noise(flat, full_well_e=6000.0, read_noise=2.0, rng=rng)
+        noisy = sensor_noise(flat, full_well_e=6000.0, read_noise=2.0, normal=NoisePool(1).normal(flat.shape, rng))
         assert noisy.std() == pytest.approx(np.sqrt(grey * 255 / 6000 + 4.0), rel=0.02)
         assert noisy.mean() == pytest.approx(grey, abs=0.05)
 
