@@ -7,8 +7,9 @@ loop, the mixer) with ``configs/ardupilot/companion.parm`` and the SITL-only
 settings below, and ``ibvs-companion`` with ``configs/ardupilot/companion.toml``
 on ArduPilot's SERIAL0, which ArduPilot sends to the companion's UDP port.
 ArduPilot binds its other serial ports on TCP (``--base-port``, a free port
-here) on every interface: run it where that is acceptable (a container or a
-network namespace). Not run in CI (no ArduPilot binary there): by hand.
+here) on every interface, so ``ibvs-sitl`` runs in a private network namespace
+as for PX4 (``--host-network`` keeps the host's). Not run in CI (no ArduPilot
+binary there): by hand.
 """
 
 from __future__ import annotations

@@ -136,14 +136,16 @@ def _parser() -> argparse.ArgumentParser:
                      help="the flight stack the plant plays (ardupilot: ArduCopter's modes, GUIDED_NOGPS, streams on request)")
     run.add_argument("--ardupilot-bin", metavar="PATH",
                      help="with --flight-stack ardupilot: fly a real ArduCopter SITL binary (build/sitl/bin/arducopter), "
-                          "the plant as its JSON physics backend (by hand: it binds TCP ports on every interface)")
+                          "the plant as its JSON physics backend; ArduPilot binds TCP ports on every interface, so the run "
+                          "goes into a private network namespace where unshare can make one (docs/ardupilot.md)")
     run.add_argument("--ardupilot-truth-attitude", action="store_true", help="ArduPilot uses SITL's truth attitude, not EKF3")
     run.add_argument("--px4-build", metavar="DIR",
                      help="with --flight-stack px4: fly a real PX4 SITL build (PX4's build/px4_sitl_default), the plant "
                           "as its external simulator, paced at the wall clock; PX4 binds UDP ports on every interface, so "
                           "the run goes into a private network namespace where unshare can make one (docs/px4.md)")
     run.add_argument("--host-network", action="store_true",
-                     help="with --px4-build: stay in the host's network namespace (PX4's ports on every interface)")
+                     help="with --px4-build or --ardupilot-bin: stay in the host's network namespace (the flight stack's "
+                          "ports on every interface)")
     run.add_argument("--gcs", action="append", metavar="URL", default=[],
                      help="give the plant a ground-station link, repeatable: e.g. udpout:127.0.0.1:14550 for "
                           "QGroundControl, or udpin:127.0.0.1:14551 for MAVProxy --master=udpout:127.0.0.1:14551")
@@ -286,16 +288,16 @@ def _init(dest: Path) -> int:
     return 0
 
 
-def _into_private_network(argv: list[str]) -> None:
-    """Run this command again in a private network namespace (PX4 binds every interface), or say
-    why the host's is used."""
+def _into_private_network(argv: list[str], ports: str) -> None:
+    """Run this command again in a private network namespace (PX4 and ArduPilot bind every
+    interface: ``ports`` says which of theirs), or say why the host's is used."""
     from ibvs_sitl.px4_sitl import PRIVATE_NETWORK_ENV, private_network_command
 
     if os.environ.get(PRIVATE_NETWORK_ENV):
         return
     command = private_network_command(argv)
     if command is None:
-        print("ibvs-sitl: no private network namespace here (unshare -n refused): PX4's UDP ports are open on every "
+        print(f"ibvs-sitl: no private network namespace here (unshare -n refused): {ports} are open on every "
               "interface for this run", file=sys.stderr, flush=True)
         return
     os.environ[PRIVATE_NETWORK_ENV] = "1"
@@ -319,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error("--ardupilot-bin needs --flight-stack ardupilot")
         if not Path(args.ardupilot_bin).is_file():
             parser.error(f"--ardupilot-bin {args.ardupilot_bin}: no such file (an ArduCopter SITL binary, build/sitl/bin/arducopter)")
+        if not args.host_network:
+            _into_private_network(sys.argv[1:] if argv is None else argv, "ArduPilot's TCP ports")
     if getattr(args, "px4_build", None):
         from ibvs_sitl.px4_sitl import px4_binary
 
@@ -328,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--px4-build {args.px4_build}: not a PX4 SITL build folder (no bin/px4 and etc/ in it; "
                          "build/px4_sitl_default after 'make px4_sitl_default', docs/px4.md)")
         if not args.host_network:
-            _into_private_network(sys.argv[1:] if argv is None else argv)
+            _into_private_network(sys.argv[1:] if argv is None else argv, "PX4's UDP ports")
     # Ctrl-C and SIGTERM both end every child and exit 130, even when started with SIGINT ignored
     # (as a shell starts background jobs): the children run in sessions of their own
     signal.signal(signal.SIGINT, signal.default_int_handler)

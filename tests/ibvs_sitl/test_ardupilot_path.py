@@ -92,3 +92,25 @@ def test_streams_are_asked_again_after_the_flight_controller_restarts(tmp_path):
     log = proc.output()
     assert imu_count() >= first + 500, log
     assert log.count("event=request what=streams") >= 2 and "IMU stream silent" in log
+
+
+def test_a_real_arducopter_binary_runs_in_a_private_network_namespace(tmp_path):
+    # an "arducopter" that writes the network interfaces it sees and exits: ArduPilot binds its
+    # TCP ports on every interface, so the run goes where there is only a loopback
+    from ibvs_sitl.px4_sitl import private_network_command
+
+    if private_network_command(["cases"]) is None:
+        pytest.skip("unshare cannot make a network namespace here (the CLI then says so and stays on the host's network)")
+    seen = tmp_path / "interfaces"
+    binary = tmp_path / "arducopter"
+    binary.write_text(f"#!{sys.executable}\nimport socket, sys\nopen({str(seen)!r}, 'w').write(repr(socket.if_nameindex()))\n"
+                      "sys.exit(3)\n")
+    binary.chmod(0o755)
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot", "--ardupilot-bin",
+                           str(binary), "--duration", "2", "--out", str(tmp_path / "runs")], capture_output=True, text=True, timeout=120)
+    assert "arducopter exited with code 3" in proc.stderr and proc.returncode == 1, proc.stderr
+    assert seen.read_text() == "[(1, 'lo')]"
+    proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--flight-stack", "ardupilot", "--ardupilot-bin",
+                           str(binary), "--duration", "2", "--host-network", "--out", str(tmp_path / "runs")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and seen.read_text() != "[(1, 'lo')]"  # --host-network: the host's interfaces
