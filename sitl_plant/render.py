@@ -20,8 +20,9 @@ view over the exposure along the vehicle's motion (the views from ``blur_samples
 evenly over an exposure centred on the frame's stamp, moved by the body's velocity and rates,
 averaged: :meth:`Renderer._blurred`; as few as keep them 0.5 px apart, so a still view is drawn
 once); ``lighting_steps``, ``vignetting``, ``auto_exposure`` and ``full_well_e`` make the
-sensor's grey levels (:mod:`sitl_plant.exposure`). Rolling shutter is not modelled: every row
-sees the same exposure window (a global shutter).
+sensor's grey levels (:mod:`sitl_plant.exposure`). ``rolling_shutter_s`` reads the rows out one
+after the other over that time, top row first and the middle row at the frame's stamp, each row
+seeing the scene from the pose of its own time (:meth:`Renderer._read_out`); 0 is a global shutter.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ class RenderSettings:
     noise (px); the real camera's parts: exposure time (s, 0: an instant) and the poses it is
     integrated over, lighting steps ``(time_s, factor)``, vignetting (light lost at the corner, 0-1),
     auto exposure and its speed (share of the log error corrected a frame), full well (electrons
-    at grey 255; 0: no shot noise)."""
+    at grey 255; 0: no shot noise), rolling shutter readout time (s, top row to bottom; 0: global)."""
 
     landmark_radius_m: float = 0.05
     supersample: int = 4
@@ -77,6 +78,7 @@ class RenderSettings:
     auto_exposure: bool = False
     auto_exposure_speed: float = 0.3
     full_well_e: float = 0.0
+    rolling_shutter_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.landmark_radius_m > 0 or self.supersample < 1 or self.pixel_noise < 0 or self.point_noise_px < 0:
@@ -89,6 +91,8 @@ class RenderSettings:
             raise ValueError("lighting_steps items are [time_s >= 0, factor in 0.01-100]")
         if not (0 <= self.vignetting < 1 and 0 < self.auto_exposure_speed <= 1 and 0 <= self.full_well_e <= 1e7):
             raise ValueError("vignetting in [0, 1), auto_exposure_speed in (0, 1], full_well_e in 0-1e7 electrons")
+        if not 0 <= self.rolling_shutter_s <= 0.1:
+            raise ValueError("rolling_shutter_s (the rows' readout time) in 0-0.1 s")
 
     @property
     def noisy(self) -> bool:
@@ -114,8 +118,8 @@ class Renderer:
         self._world_from_texture = np.array([[1 / ppm, 0, -half], [0, -1 / ppm, half], [0, 0, 1.0]])
         self.lens = Lens(camera) if camera.distortion and any(camera.distortion) else None
         view = self.lens.canvas if self.lens is not None else camera  # the ideal pinhole picture drawn
-        # blur moves the view: draw a margin that the moved views take their border from, cut off after
-        self._margin = _BLUR_MARGIN_PX if settings.exposure_s > 0 else 0
+        # blur and a rolling shutter move the view: draw a margin the moved views take their border from
+        self._margin = _BLUR_MARGIN_PX if settings.exposure_s > 0 or settings.rolling_shutter_s > 0 else 0
         m = self._margin
         self.view = CameraIntrinsics(view.fx_px, view.fy_px, view.cx_px + m, view.cy_px + m, view.width_px + 2 * m,
                                      view.height_px + 2 * m)
@@ -128,6 +132,7 @@ class Renderer:
         self._vignette = (vignette(camera.width_px, camera.height_px, camera.cx_px, camera.cy_px, settings.vignetting)
                           if settings.vignetting > 0 else None)
         self._noise = NoisePool(settings.texture_seed) if settings.full_well_e > 0 or settings.pixel_noise > 0 else None
+        self._pixels: tuple[np.ndarray, np.ndarray] | None = None
 
     def _make_texture(self) -> np.ndarray:
         s = self.settings
@@ -174,7 +179,9 @@ class Renderer:
         img = self._scene(position_m, quat, shifts)
         if s.exposure_s > 0 and velocity_m_s is not None and omega_rad_s is not None:
             img = self._blurred(img, position_m, quat, np.asarray(velocity_m_s, dtype=float), omega_rad_s)
-        if self.lens is not None:
+        if s.rolling_shutter_s > 0 and velocity_m_s is not None and omega_rad_s is not None:
+            img = self._read_out(img, position_m, quat, np.asarray(velocity_m_s, dtype=float), omega_rad_s)
+        elif self.lens is not None:
             img = self.lens.distort(img, self._margin)
         elif self._margin:
             img = img[self._margin:-self._margin, self._margin:-self._margin]
@@ -212,6 +219,42 @@ class Renderer:
             total += cv2.warpPerspective(img, moved(dt), (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
                                          borderMode=cv2.BORDER_REPLICATE)
         return total / np.float32(samples)
+
+    def _read_out(self, img: np.ndarray, position_m: np.ndarray, quat: np.ndarray, velocity_m_s: np.ndarray,
+                  omega_rad_s: np.ndarray) -> np.ndarray:
+        """The camera's picture (H, W) from the view at the stamp (:attr:`view`), each output row
+        read at its own time, through the lens if there is one. Row v sees the plane point X that
+        the pose of its time puts at its canvas pixel p; the stamp's view shows X at
+        ``M_v p`` with ``M_v = (K P_0) (K P_v)^-1``. ``M_v`` is exact at 9 rows spread over the frame and
+        linear between them (the motion over a readout of tens of ms is smooth)."""
+        s, cam = self.settings, self.camera
+        K = self._intrinsics
+        stamp_view = K @ self._plane_to_camera(position_m, quat)
+        knots = np.linspace(0, cam.height_px - 1, 9)
+        moved = []
+        for row in knots:
+            dt = (row / (cam.height_px - 1) - 0.5) * s.rolling_shutter_s
+            M = stamp_view @ np.linalg.inv(K @ self._plane_to_camera(position_m + velocity_m_s * dt, quat_integrate(quat, omega_rad_s, dt)))
+            moved.append((M / M[2, 2]).ravel())
+        rows = np.arange(cam.height_px)
+        M = np.array([np.interp(rows, knots, entry) for entry in np.array(moved).T], dtype=np.float32)[:, :, None]  # (9, H, 1)
+        px, py = self._canvas_pixels()
+        w = M[6] * px + M[7] * py + M[8]
+        x = (M[0] * px + M[1] * py + M[2]) / w
+        y = (M[3] * px + M[4] * py + M[5]) / w
+        return cv2.remap(img, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def _canvas_pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W) float32 x and y: where each output pixel looks in :attr:`view` (the lens's map,
+        or the pixel itself, moved by the blur margin)."""
+        if self._pixels is None:
+            m, cam = self._margin, self.camera
+            if self.lens is not None:
+                self._pixels = (self.lens.map_x + m, self.lens.map_y + m)
+            else:
+                ys, xs = np.mgrid[0 : cam.height_px, 0 : cam.width_px].astype(np.float32)
+                self._pixels = (xs + m, ys + m)
+        return self._pixels
 
     def _travel_px(self, first: np.ndarray, last: np.ndarray) -> float:
         """How far (px) the view's corners and centre move between two homographies of it."""

@@ -1,4 +1,4 @@
-"""The plant's real-camera model: lens distortion, motion blur, lighting and auto exposure, noise.
+"""The plant's real-camera model: lens distortion, motion blur, rolling shutter, lighting and auto exposure, noise.
 
 Each part is checked against an independent answer: OpenCV's own projection through the lens
 model, the motion's image displacement, the lighting factor, the noise formula.
@@ -99,6 +99,32 @@ def test_the_blur_takes_as_few_poses_as_keep_them_half_a_pixel_apart_and_matches
     assert np.array_equal(slow, sharp.render(*POSE))
 
 
+@pytest.mark.parametrize("lens", [None, "plumb_bob"])
+def test_a_rolling_shutter_shows_each_disc_where_the_pose_of_its_rows_time_puts_it(case1, lens):
+    camera = case1.camera if lens is None else _lensed(case1, lens)
+    readout = 0.05  # s, top row to bottom; the middle row at the stamp
+    rolling = Renderer(camera, case1.landmarks.array, RenderSettings(rolling_shutter_s=readout))
+    sharp = Renderer(camera, case1.landmarks.array)
+    velocity, rates = np.array([1.0, -0.8, 0.2]), np.array([2.5, -2.0, 3.0])  # m/s world, rad/s body FLU
+
+    def at(dt):  # the global shutter's view dt (s) from the stamp
+        return sharp.render(POSE[0] + velocity * dt, quat_integrate(POSE[1], rates, dt))
+
+    detect = BlobDetector().detect
+    image = rolling.render(*POSE, velocity_m_s=velocity, omega_rad_s=rates)
+    found, still = detect(image), detect(at(0.0))
+    assert np.abs(found - still).max() > 1.5  # rows away from the middle are visibly elsewhere
+    for point in found:
+        row_time = 0.0
+        for _ in range(3):  # the time of the row where the disc is seen, the view of that time
+            expected = detect(at(row_time))
+            nearest = expected[np.argmin(np.linalg.norm(expected - point, axis=1))]
+            row_time = (nearest[1] / (camera.height_px - 1) - 0.5) * readout
+        assert np.linalg.norm(nearest - point) < 0.15, (point, nearest)
+    # a still camera: the rolling shutter changes nothing
+    assert np.abs(rolling.render(*POSE, velocity_m_s=np.zeros(3), omega_rad_s=np.zeros(3)).astype(int) - at(0.0)).max() <= 1
+
+
 def test_the_noise_pool_gives_each_frame_independent_samples_placed_by_its_own_rng():
     pool = NoisePool(seed=3)
     a = pool.normal((240, 320), np.random.default_rng((7, 1)))
@@ -146,3 +172,5 @@ def test_bad_camera_model_values_are_refused_naming_the_key(case1):
         RenderSettings(lighting_steps=((1.0, 0.0),))
     with pytest.raises(ValueError, match="exposure_s"):
         RenderSettings(exposure_s=0.5)
+    with pytest.raises(ValueError, match="rolling_shutter_s"):
+        RenderSettings(rolling_shutter_s=-0.01)
