@@ -313,7 +313,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
     existing = report.read_text() if report.exists() else ""
     notes_marker = "\n## Notes\n"
     notes = existing[existing.index(notes_marker):] if notes_marker in existing else ""
-    report.write_text("\n".join(lines) + "\n" + notes)
+    report.write_text("\n".join(lines).rstrip("\n") + "\n" + notes)  # one blank line before the notes, run after run
 
 
 def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: float | None = None,

@@ -86,3 +86,15 @@ def test_case1_level_within_15_s_and_1_cm_passes_and_the_papers_case1_with_its_3
     # paper's conditions; Case 1 converges in time but its last 10 s span 3.6 cm
     assert _verdict(runs, "case1-level", **{"case1-level": "case1-level"}) == "match"
     assert _verdict(runs, "case1-level", **{"case1-level": "case1"}) == "no"
+
+
+def test_the_report_keeps_its_hand_written_notes_as_they_are_run_after_run(tmp_path):
+    from ibvs_sitl.batch import _report
+
+    report = tmp_path / "reproduction.md"
+    report.write_text("an old report\n\n## Notes\n\nWritten by hand.\n")
+    _report({}, {}, report, "ibvs-sitl batch")
+    first = report.read_text()
+    _report({}, {}, report, "ibvs-sitl batch")
+    assert first.endswith("\n\n## Notes\n\nWritten by hand.\n") and "\n\n\n" not in first
+    assert report.read_text().split("## Notes")[1] == first.split("## Notes")[1]
