@@ -147,7 +147,7 @@ def marker_rows(count: int, seconds: float) -> list[tuple]:
     return [("tags, TagExtractor (tracked)", f"{tracked[0]:.2f} / {tracked[1]:.2f} ms", f"{fallbacks} whole-image fallbacks"),
             ("tags, whole-image cv2.aruco (baseline)", f"{whole[0]:.2f} / {whole[1]:.2f} ms", ""),
             ("discs, FeatureExtractor (tracked)", f"{blobs[0]:.2f} / {blobs[1]:.2f} ms", "case 1's discs at this size"),
-            ("the plant's realistic render", f"{render[0]:.1f} / {render[1]:.1f} ms", "lens, 5-pose blur, noise"),
+            ("the plant's realistic render", f"{render[0]:.1f} / {render[1]:.1f} ms", "lens, blur (the poses its motion needs, 5 at most), noise"),
             (f"lockstep case1-tags, {seconds:g} s", f"{run['real_time_factor']:.2f}x real time",
              f"converged {run['converged']}, {100 * run['final_position_error_m']:.1f} cm")]
 
