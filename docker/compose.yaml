@@ -87,7 +87,19 @@ services:
     <<: *service
     image: ${CLUSTER_IMAGE:-ibvs-cluster:local}
     profiles: [cluster]
-    command: ["sh", "-c", "exec ray start --block --address ray-head:6379 --num-cpus $${WORKER_CPUS:-1} --disable-usage-stats --object-store-memory 100000000"]
+    # Ray gives a joining raylet 30 s to register with the head (fixed in its code); on a busy host
+    # that can pass, and the worker tries again rather than leave the study a node short
+    command:
+      - sh
+      - -c
+      - >-
+        trap 'ray stop --force >/dev/null 2>&1; exit 0' TERM INT;
+        for try in 1 2 3 4 5; do
+        ray start --block --address ray-head:6379 --num-cpus $${WORKER_CPUS:-1} --disable-usage-stats
+        --object-store-memory 100000000 & wait $$! && exit 0;
+        echo "worker: joining ray-head failed (try $$try of 5), again in 5 s";
+        ray stop --force >/dev/null 2>&1; sleep 5;
+        done; exit 1
     environment:
       <<: *ray-env
       WORKER_CPUS: ${WORKER_CPUS:-1}
