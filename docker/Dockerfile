@@ -97,6 +97,8 @@ RUN if ls /wheels/cluster/*.whl >/dev/null 2>&1; then set -- --no-index --find-l
  && rm -rf /wheels && find /opt/ibvs -name __pycache__ -prune -exec rm -rf {} +
 USER ibvs
 # healthy = a Ray node of this container answers (the head: its GCS; a worker: the head it joined)
-HEALTHCHECK --interval=3s --timeout=20s --start-period=60s --retries=5 \
-    CMD ["sh", "-c", "ray health-check --address \"${RAY_HEAD:-127.0.0.1}:6379\""]
+# healthy while this node's raylet runs (head or worker); not `ray health-check`, which imports Ray
+# (~3 s of CPU a call)
+HEALTHCHECK --interval=3s --timeout=10s --start-period=60s --retries=5 \
+    CMD ["sh", "-c", "grep -qsx raylet /proc/[0-9]*/comm"]
 CMD ["ray", "start", "--head", "--block", "--port", "6379", "--disable-usage-stats"]

@@ -76,8 +76,11 @@ services:
       RAY_USAGE_STATS_ENABLED: "0"
       RAY_HEAD: ray-head
     shm_size: 256m
-    healthcheck:               # its GCS, and Ray Client's port, which opens a few seconds later
-      test: ["CMD-SHELL", "ray health-check --address ray-head:6379 && python3 -c \"import socket; socket.create_connection(('127.0.0.1', 10001), 5)\""]
+    # its GCS and raylet running, the GCS port and Ray Client's (which opens a few seconds later)
+    # open; not `ray health-check`, which imports Ray: ~3 s of CPU a call, every 3 s in each node,
+    # starved a 2-core host of the time a joining raylet needs to register
+    healthcheck:
+      test: ["CMD-SHELL", "grep -qsx gcs_server /proc/[0-9]*/comm && grep -qsx raylet /proc/[0-9]*/comm && python3 -c \"import socket; [socket.create_connection(('127.0.0.1', p), 5).close() for p in (6379, 10001)]\""]
       interval: 3s
       timeout: 20s
       start_period: 60s
@@ -88,12 +91,14 @@ services:
     image: ${CLUSTER_IMAGE:-ibvs-cluster:local}
     profiles: [cluster]
     # Ray gives a joining raylet 30 s to register with the head (fixed in its code); on a busy host
-    # that can pass, and the worker tries again rather than leave the study a node short
+    # that can pass, and the worker tries again rather than leave the study a node short. Workers
+    # scaled up together start 0-7 s apart, so that their raylets do not all start at once.
     command:
       - sh
       - -c
       - >-
         trap 'ray stop --force >/dev/null 2>&1; exit 0' TERM INT;
+        sleep $$(( $$(od -An -N1 -tu1 /dev/urandom) % 8 ));
         for try in 1 2 3 4 5; do
         ray start --block --address ray-head:6379 --num-cpus $${WORKER_CPUS:-1} --disable-usage-stats
         --object-store-memory 100000000 & wait $$! && exit 0;
@@ -104,6 +109,12 @@ services:
       <<: *ray-env
       WORKER_CPUS: ${WORKER_CPUS:-1}
     shm_size: 256m
+    healthcheck:               # this node's raylet runs (`ray start` ends it if it cannot join)
+      test: ["CMD-SHELL", "grep -qsx raylet /proc/[0-9]*/comm"]
+      interval: 3s
+      timeout: 10s
+      start_period: 60s
+      retries: 5
     depends_on:
       ray-head: {condition: service_healthy}
 
@@ -123,8 +134,9 @@ services:
       <<: *ray-env
       STUDY: ${STUDY:-case6 --runs 50}
     healthcheck: {disable: true}
-    depends_on:
+    depends_on:                # the driver's start-up kept out of the workers' 30 s to join
       ray-head: {condition: service_healthy}
+      worker: {condition: service_healthy}
 
 networks:
   sitl: {}
