@@ -96,7 +96,6 @@ RUN if ls /wheels/cluster/*.whl >/dev/null 2>&1; then set -- --no-index --find-l
  && /opt/ibvs/bin/pip install --no-cache-dir "$@" "ray[client]>=2.9" "pyarrow>=14" \
  && rm -rf /wheels && find /opt/ibvs -name __pycache__ -prune -exec rm -rf {} +
 USER ibvs
-# healthy = a Ray node of this container answers (the head: its GCS; a worker: the head it joined)
 # healthy while this node's raylet runs (head or worker); not `ray health-check`, which imports Ray
 # (~3 s of CPU a call)
 HEALTHCHECK --interval=3s --timeout=10s --start-period=60s --retries=5 \

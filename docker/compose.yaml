@@ -109,12 +109,7 @@ services:
       <<: *ray-env
       WORKER_CPUS: ${WORKER_CPUS:-1}
     shm_size: 256m
-    healthcheck:               # this node's raylet runs (`ray start` ends it if it cannot join)
-      test: ["CMD-SHELL", "grep -qsx raylet /proc/[0-9]*/comm"]
-      interval: 3s
-      timeout: 10s
-      start_period: 60s
-      retries: 5
+    # healthy: the image's check, this node's raylet runs (`ray start` ends it if it cannot join)
     depends_on:
       ray-head: {condition: service_healthy}
 
