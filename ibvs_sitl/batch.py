@@ -239,7 +239,7 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
         p_measured, p_verdict, p_rule = paper_verdicts.get(name, ("-", "-", rule))
         lines.append(f"| {name} | {CLAIMS.get(name, '-')} | {p_measured} | {p_verdict} | {measured} | {verdict} | {rule or p_rule} |")
     if studies:
-        damping, residual, axes, noise = studies
+        damping, residual, vibration, axes, noise = studies
         lines += ["", "## Table 2's damping column, both readings (paper conditions)", "",
                   "Our copy of the text prints the damping (d1, d2) as \"(100, 0.5)\" for Case 1 and \"(10.0, 0.5)\" for "
                   "Case 2; the cases use d1 = 10 and 1. Read as printed, Case 1 (d1 = 100 kg/m) has not converged after "
@@ -255,6 +255,19 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
                   "goes from 7 mN m to under 0.1. So the paper's Case 1 converges \"to zero\" as its figures show, at "
                   "the scale of its plots. Case 3's limit cycle is in the attitude: 12 times Case 1's torque vibration "
                   "at the same position tail. The rules of Cases 3 and 4 judge that vibration.", "", residual, "",
+                  "## Case 3's limit cycle and Case 4's faster images (paper conditions)", "",
+                  "With gamma = 0 nothing damps the tilt but the rotational drag, and the virtual spring (K = 100 N m on "
+                  "the roll inertia of 1.2e-3 kg m^2) is an oscillator of its own: sqrt(K / I) / 2 pi = 46 Hz. That is "
+                  "the vibration of Cases 3 and 4: 43-45 Hz, as large over 10-20 s as over the last 10 s, so sustained, "
+                  "not decaying. The image period does not set it: with images every 33, 10 and 1 ms Case 3 keeps 83, 70 "
+                  "and 78 mN m p-p. The torque loop does: held for 2 ms instead of 1 ms (physics and torque at 500 Hz), "
+                  "the vibration doubles to 171 mN m. A torque held through its step lags the 46 Hz motion, which feeds "
+                  "the mode energy; the quadratic drag d2 |w| w takes it out, and the two balance at one amplitude. So "
+                  "the limit cycle the paper names is there, but in this model it is the 1 kHz torque loop's, not the "
+                  "33 ms images'. Case 4's 10 ms images therefore cannot remove it: they take it from Case 3's 83 to "
+                  "73 mN m (-12 %), and Case 4 flown with 33 ms images has 90 (-19 %). These runs record every physics "
+                  "step (`python -m ibvs_sitl.paper_studies`); the table of verdicts reads the 10 ms record, which "
+                  "under-samples a 45 Hz wave and gives smaller peak-to-peaks.", "", vibration, "",
                   "## Case 5 against Case 1, axis by axis (paper conditions)", "",
                   "Case 5 flies Case 1 backwards: the same 5 m of height, up instead of down. The height feature `a_n` "
                   "is the height itself, and the spring, the gravity-compensated thrust and the drag act alike up "
@@ -343,12 +356,12 @@ def run_batch(cases: list[str], jobs: int, out: Path, report: Path, duration_s: 
     level_tables = studies = None
     if not cases:
         from ibvs_sitl.level_report import level_tables as make_level_tables
-        from ibvs_sitl.paper_studies import case1_residual, case5_axes, case7_noise, damping_readings
+        from ibvs_sitl.paper_studies import case1_residual, case3_vibration, case5_axes, case7_noise, damping_readings
 
         print("level-mode tables (in process) ...", file=sys.stderr)
         level_tables = make_level_tables(control_rate_hz)
         print("Table 2's damping readings and Case 1's residual (in process) ...", file=sys.stderr)
-        studies = (damping_readings(), case1_residual(), case5_axes(), case7_noise())
+        studies = (damping_readings(), case1_residual(), case3_vibration(), case5_axes(), case7_noise())
     command = " ".join(["ibvs-sitl batch", *(Path(c).stem for c in cases),
                         *([] if control_rate_hz is None else [f"--control-rate {control_rate_hz:g}"])])
     _report(results, verdicts, report, command, level_tables, paper_results, paper_verdicts, studies)

@@ -6,6 +6,9 @@
   which reproduces the paper's "converge around 15 s" and Case 2's slower, under-damped motion.
 * :func:`case1_residual`: what Case 1's 3.6 cm "residual" over the last 10 s is made of: the
   same run longer, with images every 1 ms instead of 33 ms, and the attitude's vibration.
+* :func:`case3_vibration`: what sustains Case 3's attitude vibration and whether Case 4's faster
+  images remove it: Cases 3 and 4 with their image period changed, and with the torque loop at
+  half its rate.
 * :func:`case5_axes`: Cases 1 and 5 (the same 5 m of height, down and up) taken apart by axis:
   when the height error and the lateral error each settle, and how far the lateral error swings.
 * :func:`case7_noise`: Case 7's image paths against the image noise: at 5.5 m the four points
@@ -27,14 +30,19 @@ from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 from ibvs_sitl.trajectory import Trajectory
 
-__all__ = ["damping_readings", "case1_residual", "case5_axes", "case7_noise"]
+__all__ = ["damping_readings", "case1_residual", "case3_vibration", "case5_axes", "case7_noise"]
 
 
 def _case(name: str) -> Case:
     return load_case(configs_dir() / "cases" / f"{name}.toml")
 
 
-def _with(case: Case, d1: float | None = None, image_period_s: float | None = None, duration_s: float | None = None) -> Case:
+def _with(case: Case, d1: float | None = None, image_period_s: float | None = None, duration_s: float | None = None,
+          control_period_s: float | None = None, record_every: int | None = None) -> Case:
+    if control_period_s is not None or record_every is not None:
+        t = case.timing
+        case = dc.replace(case, timing=dc.replace(t, control_period_s=control_period_s or t.control_period_s,
+                                                  record_every=record_every or t.record_every))
     if d1 is not None:
         case = dc.replace(case, vehicle=dc.replace(case.vehicle, d1_kg_m=d1))
     if image_period_s is not None:
@@ -82,6 +90,40 @@ def case1_residual() -> str:
     return "\n".join(rows)
 
 
+def _dominant_hz(run: Trajectory, axis: int = 0, after_s: float = 20.0) -> float:
+    """The strongest frequency (Hz) of the body torque about ``axis`` (FLU) after ``after_s`` (a
+    run recorded at every physics step, so nothing above its Nyquist rate is folded down)."""
+    keep = run.time_s >= after_s
+    x = run.torque_nm[keep, axis] - run.torque_nm[keep, axis].mean()
+    freqs = np.fft.rfftfreq(len(x), float(np.median(np.diff(run.time_s))))
+    return float(freqs[1 + np.abs(np.fft.rfft(x))[1:].argmax()])
+
+
+def spring_hz(case: Case) -> float:
+    """The virtual spring's own frequency about roll (Hz): sqrt(K_x / I_xx) / (2 pi), the tilt loop
+    with no rate feedback (gamma = 0) and no drag."""
+    return float(np.sqrt(case.controller.k_spring[0] / case.vehicle.inertia_kg_m2[0]) / (2 * np.pi))
+
+
+def case3_vibration() -> str:
+    """The markdown table of Case 3's and Case 4's attitude vibration against the image period and
+    the torque loop's period: roll/pitch torque p-p over 10-20 s and over the last 10 s (the same:
+    sustained), and its frequency."""
+    rows = ["| paper conditions | images every | torque held | torque p-p, 10-20 s | torque p-p, last 10 s | frequency |",
+            "|---|---|---|---|---|---|"]
+    for label, name, image_s, control_s in (("Case 3 as it is", "case3", None, None), ("Case 3", "case3", 0.010, None),
+                                            ("Case 3", "case3", 0.001, None), ("Case 3, torque loop at 500 Hz", "case3", None, 0.002),
+                                            ("Case 4 as it is", "case4", None, None), ("Case 4", "case4", 0.033, None),
+                                            ("Case 1 (gamma = 1.5), for comparison", "case1", None, None)):
+        case = _with(_case(name), image_period_s=image_s, control_period_s=control_s, record_every=1)
+        run = simulate(case, paper_conditions=True)
+        early = (run.time_s >= 10.0) & (run.time_s <= 20.0)
+        rows.append(f"| {label} | {case.sensing.image_period_s * 1e3:g} ms | {case.timing.control_period_s * 1e3:g} ms | "
+                    f"{np.ptp(run.torque_nm[early, :2], axis=0).max() * 1000:.1f} mN m | "
+                    f"{torque_pp(_telemetry(run)) * 1000:.1f} mN m | {_dominant_hz(run):.0f} Hz |")
+    return "\n".join(rows)
+
+
 def _settled_at(time_s: np.ndarray, error_m: np.ndarray, tolerance_m: float) -> float | None:
     """First time (s) after which ``|error_m|`` stays within ``tolerance_m``; None if it ends outside."""
     outside = np.flatnonzero(np.abs(error_m) > tolerance_m)
@@ -125,6 +167,8 @@ if __name__ == "__main__":
     print(damping_readings())
     print()
     print(case1_residual())
+    print()
+    print(case3_vibration())
     print()
     print(case5_axes())
     print()
