@@ -265,7 +265,9 @@ def _report(results: dict[str, dict], verdicts: dict, report: Path, command: str
                   "the mode energy; the quadratic drag d2 |w| w takes it out, and the two balance at one amplitude. So "
                   "the limit cycle the paper names is there, but in this model it is the 1 kHz torque loop's, not the "
                   "33 ms images'. Case 4's 10 ms images therefore cannot remove it: they take it from Case 3's 83 to "
-                  "73 mN m (-12 %), and Case 4 flown with 33 ms images has 90 (-19 %). These runs record every physics "
+                  "73 mN m (-12 %), and Case 4 flown with 33 ms images has 90 (-19 %). Case 1's rate feedback "
+                  "(gamma = 1.5 N m s, twice the 0.69 that damps the spring critically, 2 sqrt(K I)) leaves no such "
+                  "mode: its 7 mN m are a broadband ripple, whose strongest line is what the table shows. These runs record every physics "
                   "step (`python -m ibvs_sitl.paper_studies`); the table of verdicts reads the 10 ms record, which "
                   "under-samples a 45 Hz wave and gives smaller peak-to-peaks.", "", vibration, "",
                   "## Case 5 against Case 1, axis by axis (paper conditions)", "",
