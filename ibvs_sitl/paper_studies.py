@@ -30,7 +30,8 @@ from ibvs_sitl.metrics import convergence_time, residual_p2p
 from ibvs_sitl.shipped import configs_dir
 from ibvs_sitl.trajectory import Trajectory
 
-__all__ = ["damping_readings", "case1_residual", "case3_vibration", "case5_axes", "case7_noise"]
+__all__ = ["damping_readings", "case1_residual", "case3_vibration", "case5_axes", "case7_noise", "dominant_hz",
+           "spring_hz", "torque_pp_between"]
 
 
 def _case(name: str) -> Case:
@@ -90,13 +91,19 @@ def case1_residual() -> str:
     return "\n".join(rows)
 
 
-def _dominant_hz(run: Trajectory, axis: int = 0, after_s: float = 20.0) -> float:
+def dominant_hz(run: Trajectory, axis: int = 0, after_s: float = 20.0) -> float:
     """The strongest frequency (Hz) of the body torque about ``axis`` (FLU) after ``after_s`` (a
     run recorded at every physics step, so nothing above its Nyquist rate is folded down)."""
     keep = run.time_s >= after_s
     x = run.torque_nm[keep, axis] - run.torque_nm[keep, axis].mean()
     freqs = np.fft.rfftfreq(len(x), float(np.median(np.diff(run.time_s))))
     return float(freqs[1 + np.abs(np.fft.rfft(x))[1:].argmax()])
+
+
+def torque_pp_between(run: Trajectory, start_s: float, end_s: float) -> float:
+    """The larger peak-to-peak (N m) of the roll and pitch torque from ``start_s`` to ``end_s`` (s)."""
+    keep = (run.time_s >= start_s) & (run.time_s <= end_s)
+    return float(np.ptp(run.torque_nm[keep, :2], axis=0).max())
 
 
 def spring_hz(case: Case) -> float:
@@ -117,10 +124,9 @@ def case3_vibration() -> str:
                                             ("Case 1 (gamma = 1.5), for comparison", "case1", None, None)):
         case = _with(_case(name), image_period_s=image_s, control_period_s=control_s, record_every=1)
         run = simulate(case, paper_conditions=True)
-        early = (run.time_s >= 10.0) & (run.time_s <= 20.0)
         rows.append(f"| {label} | {case.sensing.image_period_s * 1e3:g} ms | {case.timing.control_period_s * 1e3:g} ms | "
-                    f"{np.ptp(run.torque_nm[early, :2], axis=0).max() * 1000:.1f} mN m | "
-                    f"{torque_pp(_telemetry(run)) * 1000:.1f} mN m | {_dominant_hz(run):.0f} Hz |")
+                    f"{torque_pp_between(run, 10.0, 20.0) * 1000:.1f} mN m | "
+                    f"{torque_pp(_telemetry(run)) * 1000:.1f} mN m | {dominant_hz(run):.0f} Hz |")
     return "\n".join(rows)
 
 

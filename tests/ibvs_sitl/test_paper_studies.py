@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ibvs_sitl.paper_studies import _case, _dominant_hz, _with, spring_hz
+from ibvs_sitl.paper_studies import _case, _with, dominant_hz, spring_hz, torque_pp_between
 from ibvs_sitl.closed_loop import simulate
 
 
@@ -15,7 +15,7 @@ def test_dominant_frequency_of_a_recorded_torque_is_the_waves():
     t = np.arange(0.0, 30.0, 0.001)
     torque = np.zeros((len(t), 3))
     torque[:, 0] = 0.04 * np.sin(2 * np.pi * 45.0 * t) + 0.01 * np.sin(2 * np.pi * 3.0 * t) + 0.2
-    assert _dominant_hz(SimpleNamespace(time_s=t, torque_nm=torque)) == pytest.approx(45.0, abs=0.1)
+    assert dominant_hz(SimpleNamespace(time_s=t, torque_nm=torque)) == pytest.approx(45.0, abs=0.1)
 
 
 def test_spring_frequency_is_sqrt_k_over_i():
@@ -27,8 +27,8 @@ def test_spring_frequency_is_sqrt_k_over_i():
 def test_case3s_vibration_is_the_springs_and_the_torque_loop_not_the_images_sets_it():
     def vibration(**changes):
         run = simulate(_with(_case("case3"), duration_s=14.0, record_every=1, **changes), paper_conditions=True)
-        last = run.time_s >= run.time_s[-1] - 4.0
-        return np.ptp(run.torque_nm[last, :2], axis=0).max(), _dominant_hz(run, after_s=run.time_s[-1] - 4.0)
+        end = run.time_s[-1]
+        return torque_pp_between(run, end - 4.0, end), dominant_hz(run, after_s=end - 4.0)
 
     as_is, fast_images, slow_torque = vibration(), vibration(image_period_s=0.001), vibration(control_period_s=0.002)
     assert as_is[1] == pytest.approx(spring_hz(_case("case3")), rel=0.1)
