@@ -17,6 +17,7 @@ import json
 import math
 import os
 import signal
+import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from datetime import datetime, timezone
@@ -56,11 +57,19 @@ def _ignore_sigint() -> None:
 
 
 def flights_local(flights: Iterable[Flight], jobs: int | None = None) -> Iterator[dict | None]:
-    """Each flight's row as it finishes, from ``jobs`` worker processes (None while none does)."""
+    """Each flight's row as it finishes, from ``jobs`` worker processes (None while none does).
+
+    Ctrl-C is taken as a flag and raised as KeyboardInterrupt between two waits: raised inside
+    ``wait`` it can leave a future's lock held, and the pool's shutdown then waits forever."""
+    interrupted = []
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, lambda *_: interrupted.append(True)) if main else None
     with ProcessPoolExecutor(max_workers=jobs or len(os.sched_getaffinity(0)), initializer=_ignore_sigint) as pool:
         pending = {pool.submit(fly, f): f for f in flights}
         try:
             while pending:
+                if interrupted:
+                    raise KeyboardInterrupt
                 done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 for future in done:
                     flight = pending.pop(future)
@@ -72,6 +81,8 @@ def flights_local(flights: Iterable[Flight], jobs: int | None = None) -> Iterato
                     yield None
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+            if main:
+                signal.signal(signal.SIGINT, previous)
 
 
 def run_study(spec: StudySpec, folder: Path, jobs: int | None = None, cluster: str | None = None, max_retries: int = 3,
