@@ -46,7 +46,7 @@ from companion.flight_stack import PX4, STACKS, FlightStack, stack_of_autopilot
 from companion.control_step import ImuSample
 from ibvs_common.frames import quat_ned_frd_to_enu_flu
 from ibvs_common import mavlink_fastpath
-from ibvs_common.mavlink_io import Tlog, bad_data_reason, mavutil, open_link
+from ibvs_common.mavlink_io import NO_COMMAND_TYPE_MASK, Tlog, bad_data_reason, mavutil, one_write_per_link, open_link
 from companion.setpoints import RateCommand, TorqueCommand
 from companion.supervisor import Request
 from ibvs_common.signing import signing_of
@@ -159,6 +159,9 @@ class FcuLink(Protocol):
 
     def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None: ...
 
+    def send_no_setpoint(self, time_us: int) -> None:
+        """Lockstep: the IMU sample of ``time_us`` was seen and has no setpoint (nothing commanded)."""
+
     def send_request(self, request: Request) -> None: ...
 
     def send_heartbeat(self) -> None: ...
@@ -217,13 +220,21 @@ class MavlinkFcuLink:
             mavlink_fastpath.send(self.link, mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, time_us, 0,
                                   c.target_system, c.target_component, controls)
 
+    def send_no_setpoint(self, time_us: int) -> None:
+        """A SET_ATTITUDE_TARGET stamped ``time_us`` with every field ignored (type_mask 0b11000111):
+        it commands nothing, and a lockstep plant takes it as the step's answer."""
+        c = self.config
+        mavlink_fastpath.send(self.link, mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET, (time_us // 1000) & 0xFFFFFFFF,
+                              c.target_system, c.target_component, NO_COMMAND_TYPE_MASK, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)
+
     def send_request(self, request: Request) -> None:
         c = self.config
         if request is Request.STREAMS:
             interval = stream_interval_us(c.stream_interval_us, self.stack, self.control_rate_hz)
-            for message in STREAMED_MESSAGES if interval > 0 else ():
-                self.link.mav.command_long_send(c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                message, interval, 0, 0, 0, 0, 0)
+            with one_write_per_link([self.link]):  # one datagram: a lockstep relay sees them all at once
+                for message in STREAMED_MESSAGES if interval > 0 else ():
+                    self.link.mav.command_long_send(c.target_system, c.target_component, mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                                    0, message, interval, 0, 0, 0, 0, 0)
             return
         command, p1, p2 = command_of(request, self.stack)
         self.link.mav.command_long_send(c.target_system, c.target_component, command, 0, p1, p2, 0, 0, 0, 0, 0)

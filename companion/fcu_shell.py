@@ -5,7 +5,9 @@ The same object flies the two-process run (``ibvs-companion`` over MAVLink, :met
 on the wall clock) and the in-process run (``ibvs_sitl.closed_loop`` drives :meth:`handle` and
 :meth:`tick` with sim time over an in-process link), so everything here happens in both:
 
-* each IMU sample is answered with one setpoint stamped with its time; a sample sent again
+* each IMU sample is answered with one setpoint stamped with its time (in lockstep, before the
+  flight, a sample with no setpoint, e.g. before the landmarks are found, with a message that
+  commands nothing, so the plant's clock goes on); a sample sent again
   (lockstep: it or our answer was lost) is answered with the same setpoint; samples faster than
   ``clock.control_rate_hz`` are dropped (not in lockstep, where the FC streams at that rate);
 * in lockstep, a sample at or after an announced frame (CAMERA_TRIGGER) waits until that frame is
@@ -45,6 +47,8 @@ _IMU_SILENT_S = 1.0
 _REPORT_PERIOD_S = 5.0
 _RECEIVE_WAIT_S = 0.01
 _TIMESYNC_PERIOD_S = 0.5
+_BEFORE_FLIGHT = frozenset({State.WAIT_FCU, State.WAIT_FEATURES, State.STREAMING, State.OFFBOARD_PENDING, State.ARM_PENDING})
+"""In lockstep, a sample these states have no setpoint for is answered with a no-command message."""
 
 
 class FcuShell:
@@ -148,6 +152,8 @@ class FcuShell:
         if result.command is not None:
             link.send_setpoint(time_us, result.command)
             self.setpoints_sent += 1
+        elif self.config.clock.lockstep and self.step.state in _BEFORE_FLIGHT:
+            link.send_no_setpoint(time_us)  # seen, nothing to command: the lockstep clock goes on
 
     def _request(self, link: FcuLink, request: Request, **why) -> None:
         link.send_request(request)

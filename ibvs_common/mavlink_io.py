@@ -29,9 +29,14 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["mavutil", "open_link", "lean_post_message", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason", "one_write_per_link"]
+__all__ = ["mavutil", "open_link", "lean_post_message", "load_signing_key", "MAVLINK_DIALECT", "px4_custom_mode", "Tlog", "UdpPeers", "MAX_UDP_PEERS", "bad_data_reason", "one_write_per_link",
+           "NO_COMMAND_TYPE_MASK"]
 
 MAVLINK_DIALECT = "common"
+NO_COMMAND_TYPE_MASK = 0b11000111
+"""SET_ATTITUDE_TARGET's type_mask with the body rates, the thrust and the attitude all ignored: a
+message that commands nothing. A lockstep companion answers with it the IMU samples it has no
+setpoint for (it has not found the landmarks yet), so the lockstep plant's clock goes on."""
 
 
 log = logging.getLogger("ibvs_common.mavlink_io")

@@ -34,6 +34,11 @@ class Ros2Publisher:
         self._publisher, self.gid = publisher, gid
         self._seq = itertools.count(1)
 
+    @property
+    def matching_status(self):
+        """The Zenoh publisher's matching status (``.matching``: a subscriber is known)."""
+        return self._publisher.matching_status
+
     def put(self, payload: bytes) -> None:
         attachment = Attachment(next(self._seq), time.time_ns(), self.gid).to_bytes()
         self._publisher.put(payload, attachment=attachment)

@@ -96,6 +96,9 @@ class PlantLink:
         return Heartbeat(self.stack.name, self.stack.is_offboard(self.personality.custom_mode[fc.mode]), fc.armed)
 
     # ---- FcuLink ---------------------------------------------------------------------------
+    def send_no_setpoint(self, time_us: int) -> None:
+        """Nothing commanded: the in-process loop steps on its own."""
+
     def send_setpoint(self, time_us: int, command: RateCommand | TorqueCommand) -> None:
         if isinstance(command, RateCommand):
             with_attitude = command.attitude_ned_frd is not None

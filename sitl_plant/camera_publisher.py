@@ -56,6 +56,11 @@ class CameraPublisher:
         # JSON intrinsics carry no stamp: encoded once; a ROS 2 CameraInfo is stamped with each frame
         self.info_payload = None if self.stream.encoding == "ros2" else self.stream.encode_info(self.camera_info)
 
+    def subscribed(self) -> bool:
+        """Whether a subscriber on the frames' key is known to this session now (Zenoh's matching
+        status): a frame put now reaches it."""
+        return self.image.matching_status.matching
+
     def publish_frame(self, frame) -> None:
         self.image.put(self.stream.encode(frame.image, frame.stamp_ns, frame.seq, self.jpeg_quality))
         self.info.put(self.info_payload or self.stream.encode_info(self.camera_info, frame.stamp_ns))

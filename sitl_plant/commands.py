@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from ibvs_common.frames import frd_to_flu, quat_ned_frd_to_enu_flu
-from ibvs_common.mavlink_io import mavutil
+from ibvs_common.mavlink_io import NO_COMMAND_TYPE_MASK, mavutil
 from sitl_plant.flight_controller import AttitudeSetpoint, CommandResult, RateSetpoint, Setpoint, TorqueSetpoint, UNSUPPORTED, DENIED
 from sitl_plant.personality import Personality
 from sitl_plant.plant import Plant
@@ -59,9 +59,20 @@ def vehicle_command(plant: Plant, personality: Personality, command: int, params
     return CommandResult(UNSUPPORTED, f"command {command} unsupported")
 
 
-def attitude_target(personality: Personality, type_mask: int, q_ned_frd, rates_frd_rad_s, thrust: float) -> Setpoint | str:
+class NoCommand:
+    """A step's answer that commands nothing (``NO_COMMAND_TYPE_MASK``): no offboard signal either."""
+
+
+NO_COMMAND = NoCommand()
+
+
+def attitude_target(personality: Personality, type_mask: int, q_ned_frd, rates_frd_rad_s,
+                    thrust: float) -> Setpoint | NoCommand | str:
     """SET_ATTITUDE_TARGET's fields as a setpoint, or why they are none: type_mask 128 body rates
-    + thrust; 7 attitude + thrust; 0 attitude, body rates fed forward and thrust."""
+    + thrust; 7 attitude + thrust; 0 attitude, body rates fed forward and thrust;
+    ``NO_COMMAND_TYPE_MASK`` nothing (:data:`NO_COMMAND`)."""
+    if type_mask & NO_COMMAND_TYPE_MASK == NO_COMMAND_TYPE_MASK:
+        return NO_COMMAND
     roll, pitch, yaw = rates_frd_rad_s
     roll, pitch, yaw, thrust = float(roll), float(pitch), float(yaw), float(thrust)  # plain floats: the 250 Hz-1 kHz path
     finite = math.isfinite

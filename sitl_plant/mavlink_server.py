@@ -18,7 +18,8 @@ and component unless 0); a broadcast (no target, or target system 0) goes to eve
 a ground station sees the companion's HEARTBEAT and STATUSTEXT, and a command it sends to
 component 191 reaches the companion. Messages for 1/1 are handled, not forwarded.
 
-In: SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET, COMMAND_LONG (ARM_DISARM 400, DO_SET_MODE
+In: SET_ATTITUDE_TARGET (with every field ignored, ``NO_COMMAND_TYPE_MASK``: a lockstep step
+answered with no command, no offboard signal), SET_ACTUATOR_CONTROL_TARGET, COMMAND_LONG (ARM_DISARM 400, DO_SET_MODE
 176, NAV_LAND 21, SET_MESSAGE_INTERVAL 511, GET_MESSAGE_INTERVAL 510, REQUEST_MESSAGE 512 of any
 streamed message or AUTOPILOT_VERSION, REQUEST_AUTOPILOT_CAPABILITIES 520), SET_MODE,
 REQUEST_DATA_STREAM (ArduCopter), PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC.
@@ -76,7 +77,8 @@ class MavlinkServer:
         self.imu_sent = False  # whether the last send_step sent HIGHRES_IMU on an onboard link
         self.rejected = OnceLog(log)
         self.event_listeners: list = []  # called with (sim time us, text) for every STATUSTEXT
-        self.answered_step: int | None = None  # newest step whose setpoint arrived
+        self.answered_step: int | None = None  # newest step whose setpoint (or no-command answer) arrived
+        self.answers = 0  # setpoints and no-command answers for a step so far
         self.forwarded = 0
         self.into_step_ns = lambda: 0  # wall time since the current step began (ns; the realtime clock's)
 
@@ -212,12 +214,14 @@ class MavlinkServer:
         if isinstance(sp, str):
             self._reject(sp)
             return
-        self.plant.fc.on_setpoint(sp, self.plant.time_s)
+        if sp is not commands.NO_COMMAND:
+            self.plant.fc.on_setpoint(sp, self.plant.time_s)
         step = int(round(stamp_step))
         if step > self.plant.k:
             if self.plant.config.clock.mode == "lockstep":  # a stamp from the future must not unlock the clock
                 self._reject("lockstep setpoint stamped ahead of the plant's clock (applied, answers no step)")
             return
+        self.answers += 1
         if self.answered_step is None or step > self.answered_step:
             self.answered_step = step
 

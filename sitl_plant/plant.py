@@ -164,19 +164,18 @@ class Plant:
         self.camera_stalled_until_s = self.time_s + seconds
         self.fc.events.append(f"fault: camera stalled for {seconds:g} s")
 
-    def render(self, repeat: int = 0) -> Frame:
-        """The camera frame of the current step. ``repeat`` > 0 re-renders the same step with fresh
-        noise (the lockstep start repeats step 0); noise is drawn from (seed, seq, repeat) alone, so
-        the frames after the start do not depend on how often it was repeated."""
-        seq = self.frame_seq if repeat == 0 else self.frame_seq - 1
-        rng = np.random.default_rng((self.config.seed, seq, repeat)) if self.renderer.settings.noisy else None
+    def render(self) -> Frame:
+        """The camera frame of the current step (the next in sequence); its noise is drawn from
+        (seed, seq) alone (the key (seed, seq, 0), which every recorded run used), so a run's frames
+        do not depend on how fast its peers are."""
+        seq = self.frame_seq
+        rng = np.random.default_rng((self.config.seed, seq, 0)) if self.renderer.settings.noisy else None
         s, exposure = self.state, self.auto_exposure
         img = self.renderer.render(s.position_m, s.quat, rng, s.velocity_m_s, s.omega_rad_s, self.time_s,
                                    exposure.gain if exposure is not None else 1.0)
-        if repeat == 0:
-            self.frame_seq += 1
-            if exposure is not None:
-                exposure.meter(img)
+        self.frame_seq += 1
+        if exposure is not None:
+            exposure.meter(img)
         return Frame(img, stamp_ns=self.fc_time_us * 1000, seq=seq)
 
     def setpoints_matter(self) -> bool:

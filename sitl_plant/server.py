@@ -12,9 +12,14 @@ One thread runs the step loop; pymavlink and Zenoh do the I/O. Each step k:
      (SET_ATTITUDE_TARGET.time_boot_ms = t_k in ms, or
      SET_ACTUATOR_CONTROL_TARGET.time_usec = t_k in us), on the steps that sent
      HIGHRES_IMU on an onboard link (the companion answers each IMU sample; at a
-     lower IMU rate the steps between advance at once, the setpoint held). Before the first
-     setpoint ever, step 0 is repeated every 0.2 s (telemetry and frame), so a
-     companion can start; after that, a step unanswered for 10 ms (wall) has its
+     lower IMU rate the steps between advance at once, the setpoint held). The companion answers
+     a step it has nothing to command for (it has not found the landmarks yet) with a
+     SET_ATTITUDE_TARGET that ignores every field. Until the first answer, step 0 is sent again
+     every 0.2 s (telemetry and the same frame), so a companion can start; the run starts at the
+     first answer given after a copy of step 0's frame went out with a subscriber on the camera key
+     (Zenoh's matching status), so every run's companion has seen the same first frame (a peer
+     that answers while nothing subscribes to the frames, a MAVLink-only client, starts the run
+     1 s after its first answer). After that, a step unanswered for 10 ms (wall) has its
      IMU sample (ATTITUDE_QUATERNION, HIGHRES_IMU) sent again, in case it or its
      answer was lost (the companion answers a repeated sample with the setpoint it
      already computed for it), and a wait longer than ``lockstep_timeout_s``
@@ -70,6 +75,7 @@ __all__ = ["main", "MavlinkBackend"]
 
 log = logging.getLogger("sitl_plant")
 _FIRST_STEP_REPEAT_S = 0.2
+_NO_CAMERA_START_S = 1.0
 _LOCKSTEP_RESEND_S = 0.01
 _IDLE_POLL_EVERY = 10
 """Lockstep steps that sent no IMU sample (a control rate below the physics rate) read their links
@@ -102,7 +108,7 @@ class RealtimePacer:
         """Wall time since step ``k`` began (ns, 0 to one step)."""
         return int(min(max(time.perf_counter() - (self.anchor + k * self.step_s), 0.0), self.step_s) * 1e9)
 
-    def wait_step(self, k: int, republish) -> None:
+    def wait_step(self, k: int, republish, frame_seen: bool = True) -> None:
         deadline = self.anchor + (k + 1) * self.step_s
         lag = time.perf_counter() - deadline
         if lag > _REALTIME_MAX_LAG_S:
@@ -160,17 +166,35 @@ class LockstepPacer:
     def _answered(self, k: int) -> bool:
         return self.server.answered_step is not None and self.server.answered_step >= k
 
-    def wait_step(self, k: int, republish) -> None:
+    def _start(self, republish, frame_seen: bool) -> None:
+        """Step 0 until it is answered after its frame could be seen (``frame_seen``: the first copy
+        had a subscriber, or there is no frame): ``republish()`` sends the step again (the same
+        frame) and returns whether its frame had a subscriber. A peer that answers while nobody
+        subscribes to the frames (a MAVLink-only client) starts the run 1 s after its first answer."""
+        seen_at = 0 if frame_seen else None  # the answers counted when a copy of the frame was seen
+        first_answer_s = None
+        last = time.perf_counter()
+        while not self.stop.requested and (seen_at is None or self.server.answers <= seen_at):
+            now = time.perf_counter()
+            if seen_at is None and self.server.answers:
+                first_answer_s = first_answer_s or now
+                if now - first_answer_s >= _NO_CAMERA_START_S:
+                    log.info("lockstep: step 0 answered with no subscriber to the frames for %g s: starting",
+                             _NO_CAMERA_START_S)
+                    break
+            if now - last >= _FIRST_STEP_REPEAT_S:
+                answers = self.server.answers
+                if republish() and seen_at is None:
+                    seen_at = answers
+                last = time.perf_counter()
+            _wait(self.server, 0.01, self.idle)
+        self.started = True
+
+    def wait_step(self, k: int, republish, frame_seen: bool = True) -> None:
+        """Wait for step ``k``'s answer (the module docstring); ``republish()`` sends the step again."""
         begin = time.perf_counter()
         if not self.started:
-            last, repeat = begin, 0
-            while not self.stop.requested and not self._answered(k):
-                if time.perf_counter() - last >= _FIRST_STEP_REPEAT_S:
-                    repeat += 1
-                    republish(repeat)
-                    last = time.perf_counter()
-                _wait(self.server, 0.01, self.idle)
-            self.started = True
+            self._start(republish, frame_seen)
             return
         if self.setpoints_matter() == self.flying_itself:
             self.flying_itself = not self.flying_itself
@@ -253,19 +277,21 @@ class MavlinkBackend:
         frame = plant.render() if plant.frame_due() else None
         monotonic_stamps = plant.config.frames.stamps == "monotonic"
 
-        def publish(repeat: int = 0, frame=frame, k=plant.k):
+        def publish(frame=frame, k=plant.k) -> bool:
+            """Send step ``k``'s frame and telemetry; whether the frame had a subscriber (True if none is due)."""
+            seen = True
             if frame is not None:
-                if repeat:  # the same step again, its frame with fresh noise
-                    frame = plant.render(repeat)
+                seen = camera.subscribed()
                 camera.publish_frame(frame if not monotonic_stamps else dataclasses.replace(frame, stamp_ns=taken_ns))
                 server.camera_trigger(plant.fc_time_us, frame.seq)
             server.send_step()
             if k % self.truth_every == 0:
                 camera.publish_truth(plant)
+            return seen
 
         with server.one_write_per_link():
-            publish()
-        self.pacer.wait_step(plant.k, publish)
+            seen = publish()
+        self.pacer.wait_step(plant.k, publish, seen)
         began_s, state = plant.time_s, plant.state
         plant.advance()
         camera.record_step(step_row(began_s, state, plant), self.truth_every)
@@ -297,6 +323,11 @@ def _parser() -> argparse.ArgumentParser:
                              "to --hil-port), PX4 the flight controller")
     parser.add_argument("--json-address", default="127.0.0.1", help="ardupilot-json: address to listen on (default 127.0.0.1)")
     parser.add_argument("--json-port", type=int, default=9002, help="ardupilot-json: UDP port ArduPilot sends to (default 9002)")
+    parser.add_argument("--relay-fc", metavar="URL",
+                        help="ardupilot-json: relay ArduPilot's companion link, keeping the companion in the lockstep: "
+                             "ArduPilot's side (e.g. udpin:127.0.0.1:P for its --serial0 udpclient:127.0.0.1:P); with --relay-companion")
+    parser.add_argument("--relay-companion", metavar="URL",
+                        help="ardupilot-json: the companion's side of the relayed link (e.g. udpout:127.0.0.1:Q)")
     parser.add_argument("--hil-address", default="127.0.0.1", help="px4-hil: address to listen on (default 127.0.0.1)")
     parser.add_argument("--hil-port", type=int, default=4560, help="px4-hil: TCP port PX4 connects to (default 4560)")
     parser.add_argument("--frame", choices=["+", "x"], default="+",
@@ -349,7 +380,11 @@ def main(argv: list[str] | None = None) -> int:
     install_signals(stop, log, "the plant has no reloadable settings; restart it to apply a new config")
     plant = Plant(config)
     if args.physics_backend == "ardupilot-json":
-        backend = ArduPilotJsonBackend(plant, args.json_address, args.json_port, args.frame)
+        relay = (args.relay_fc, args.relay_companion) if args.relay_fc or args.relay_companion else None
+        if relay is not None and None in relay:
+            log.error("--relay-fc and --relay-companion go together")
+            return 2
+        backend = ArduPilotJsonBackend(plant, args.json_address, args.json_port, args.frame, relay)
     elif args.physics_backend == "px4-hil":
         backend = Px4HilBackend(plant, args.hil_address, args.hil_port, args.frame)
     else:
