@@ -111,7 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--output-mode", choices=["rates", "torque"], help="setpoints: body rates or torque (default: the case's, rates)")
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
-    run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep (with --ardupilot-bin: ArduPilot at --speedup 1, its companion link direct)")
     run.add_argument("--control-rate", type=float, metavar="HZ",
                      help="the companion's setpoint rate (physics and the FC's rate loop stay at 1 kHz; default: the "
                           "case's, or 250 for body rates and 1000 for torque; 1000: the paper's 1 kHz)")

@@ -296,6 +296,15 @@ def finish_run(case: Case, obs: Observer, t0: float, duration_s: float, wall_s: 
     return summary
 
 
+def _wait_until_up(plant: ChildProcess, check: Callable[[], None], started: float) -> None:
+    """Until ``plant`` has logged that its endpoints are open (its "sitl-plant up" line)."""
+    while "sitl-plant up" not in plant.output():
+        check()
+        if time.perf_counter() - started > _START_TIMEOUT_S:
+            raise ChildFailed("sitl-plant", None, f"not up within {_START_TIMEOUT_S:g} s\n{plant.tail()}")
+        time.sleep(0.05)
+
+
 def _placement(options: SitlOptions) -> set[int] | None:
     """The CPUs of a run's plant and companion (see :class:`SitlOptions`); None: no placement."""
     if options.realtime or options.ardupilot_bin is not None or options.px4_build is not None or options.cpu == -1:
@@ -352,10 +361,12 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     ardupilot_args = None
     if options.ardupilot_bin is not None:
         json_port, base_port, fc_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
-        companion = companion_for_ardupilot(companion, fc_port)
+        relay_port = free_port(socket.SOCK_DGRAM)  # lockstep: ArduPilot's SERIAL0 goes through the plant
+        companion = companion_for_ardupilot(companion, fc_port, lockstep=not options.realtime)
         (folder / "ardupilot").mkdir(exist_ok=True)
-        ardupilot_args = arducopter_args(options.ardupilot_bin, folder, plant, json_port, base_port, fc_port,
-                                         options.ardupilot_truth_attitude)
+        ardupilot_args = arducopter_args(options.ardupilot_bin, folder, plant, json_port, base_port,
+                                         fc_port if options.realtime else relay_port, options.ardupilot_truth_attitude,
+                                         options.realtime)
     px4 = None
     if options.px4_build is not None:
         instance = free_px4_instance()
@@ -366,6 +377,8 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     plant_args = [py, "-m", "sitl_plant.server", "--config", str(plant_path), "--log-level", options.log_level]
     if ardupilot_args is not None:
         plant_args += ["--physics-backend", "ardupilot-json", "--json-port", str(json_port)]
+        if not options.realtime:
+            plant_args += ["--relay-fc", f"udpin:127.0.0.1:{relay_port}", "--relay-companion", f"udpout:127.0.0.1:{fc_port}"]
     if px4 is not None:  # PX4's lockstep is with the plant; the companion is paced by the wall clock
         plant_args += ["--physics-backend", "px4-hil", "--hil-port", str(simulator_port(instance)), "--clock", "realtime"]
     companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path), "--tlog", str(folder / "companion.tlog"),
@@ -383,7 +396,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
             cpus = _placement(options)
             children.append(ChildProcess("sitl-plant", plant_args, folder / "plant.log", {}, cpus=cpus))
             if ardupilot_args is not None:  # the plant steps only when ArduPilot sends servo packets
-                time.sleep(1.0)
+                _wait_until_up(children[0], check, started)  # ArduPilot's first servo packet must find it
                 children.append(ChildProcess("arducopter", ardupilot_args, folder / "ardupilot.log", {}, folder / "ardupilot"))
             if px4 is not None:  # the plant's clock moves once PX4 has connected
                 time.sleep(1.0)

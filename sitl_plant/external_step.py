@@ -8,15 +8,18 @@ import dataclasses
 import logging
 import time
 
+from ibvs_common.image_wire import Frame
 from sitl_plant.plant import Plant
 from sitl_plant.step_record import step_row
 
 __all__ = ["step_under"]
 
 
-def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: int, log: logging.Logger) -> None:
+def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: int, log: logging.Logger) -> Frame | None:
     """Advance ``plant`` one step under ``thrust_n`` (N, +z body) and ``torque_nm`` (N m, FLU);
-    ``camera`` is the process's :class:`sitl_plant.camera_publisher.CameraPublisher`."""
+    ``camera`` is the process's :class:`sitl_plant.camera_publisher.CameraPublisher`. Returns the
+    frame published at this step, if one was due."""
+    frame = None
     if plant.frame_due():
         taken_ns = time.monotonic_ns()  # for frames stamped as a camera driver on the companion stamps them
         frame = plant.render()
@@ -32,3 +35,4 @@ def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: in
         log.info("event: %s", text)
         camera.publish_event(plant.time_us, text)
     plant.fc.events.clear()
+    return frame

@@ -1,0 +1,153 @@
+"""The flight controller's companion link, passed through the plant so the plant can keep the
+companion in its lockstep (``sitl-plant --physics-backend ardupilot-json --relay-fc URL
+--relay-companion URL``).
+
+A real flight controller in SITL (ArduPilot behind its JSON interface) runs in lockstep with the
+plant's physics, but its MAVLink to the companion does not: the companion's setpoint for an IMU
+sample reaches the flight controller after however many steps the host's load lets pass. Here
+every message between the two goes through :class:`MavlinkRelay`, unchanged (pymavlink parses,
+the bytes are forwarded as they came), and the plant holds its next physics answer until:
+
+* at the start, once the flight controller's first HEARTBEAT has been relayed, the companion has
+  asked for its streams (a SET_MESSAGE_INTERVAL relayed): the flight controller is paused at the
+  same sim time in every run, whenever the companion came up, and its HEARTBEAT is sent to the
+  companion again every 0.5 s meanwhile;
+* in flight, the companion's answer to the newest relayed HIGHRES_IMU sample (a SET_ATTITUDE_TARGET
+  or SET_ACTUATOR_CONTROL_TARGET stamped with its time) has been relayed to the flight controller.
+
+The flight controller waits for the physics, so the setpoint is in its socket before it runs
+another step. The companion's no-command answers (``NO_COMMAND_TYPE_MASK``: it has nothing to
+command yet) are taken as answers and not forwarded. Each frame the plant publishes is announced
+to the companion with a CAMERA_TRIGGER from the flight controller's autopilot component, as a
+flight controller that triggers the camera sends it, so the companion's lockstep frame wait
+applies. A wait longer than ``timeout_s`` (wall; at the start ``start_timeout_s``, as a companion
+takes seconds to come up) stops waiting until the companion answers again (logged): a companion
+that stopped or landed must not stall the flight controller.
+"""
+
+from __future__ import annotations
+
+import logging
+import select
+import time
+
+from ibvs_common import mavlink_fastpath
+from ibvs_common.mavlink_io import NO_COMMAND_TYPE_MASK, mavutil, open_link
+
+__all__ = ["MavlinkRelay"]
+
+log = logging.getLogger("sitl_plant.relay")
+mav = mavutil.mavlink
+_AUTOPILOT = (1, 1)
+"""The flight controller's system and component: the frames' CAMERA_TRIGGER comes from it."""
+_HEARTBEAT_AGAIN_S = 0.5
+"""While the flight controller is held for the companion to come up, its newest HEARTBEAT is sent
+to the companion again this often (wall s)."""
+
+
+class MavlinkRelay:
+    """The flight controller's link (``fc_url``, e.g. ``udpin:127.0.0.1:P`` that ArduPilot's
+    ``--serial0 udpclient:`` sends to) and the companion's (``companion_url``), joined."""
+
+    def __init__(self, fc_url: str, companion_url: str, timeout_s: float, start_timeout_s: float = 60.0):
+        self.fc = open_link(fc_url, *_AUTOPILOT)
+        self.companion = open_link(companion_url, *_AUTOPILOT)
+        self.timeout_s, self.start_timeout_s = timeout_s, start_timeout_s
+        self.fc_heard = False  # a HEARTBEAT of the flight controller relayed
+        self._heartbeat = b""  # the newest, as it came
+        self.streams_asked = False
+        self.imu_ms: int | None = None  # the newest relayed HIGHRES_IMU sample (FC ms)
+        self.answered_ms: int | None = None  # the newest relayed answer's stamp (FC ms)
+        self.relayed = {"to_companion": 0, "to_fc": 0, "no_command": 0}
+        self.waits = 0
+        self.waited_s = 0.0
+        self.free = False  # the companion stopped answering: not waited for until it answers again
+
+    def close(self) -> None:
+        self.fc.close()
+        self.companion.close()
+
+    def _fds(self) -> list:
+        return [fd for fd in (getattr(self.fc, "fd", None), getattr(self.companion, "fd", None)) if fd is not None]
+
+    def poll(self) -> None:
+        """Forward whatever has arrived on both links."""
+        for msg in mavlink_fastpath.messages(self.fc):
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                continue
+            if kind == "HIGHRES_IMU":
+                self.imu_ms = int(msg.time_usec) // 1000
+            elif kind == "HEARTBEAT":
+                self.fc_heard, self._heartbeat = True, msg.get_msgbuf()
+            self.companion.write(msg.get_msgbuf())
+            self.relayed["to_companion"] += 1
+        for msg in mavlink_fastpath.messages(self.companion):
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                continue
+            if kind == "SET_ATTITUDE_TARGET":
+                self._answered(int(msg.time_boot_ms))
+                if msg.type_mask & NO_COMMAND_TYPE_MASK == NO_COMMAND_TYPE_MASK:
+                    self.relayed["no_command"] += 1
+                    continue  # the lockstep's own answer: nothing for the flight controller
+            elif kind == "SET_ACTUATOR_CONTROL_TARGET":
+                self._answered(int(msg.time_usec) // 1000)
+            elif kind == "COMMAND_LONG" and msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.streams_asked = True
+            self.fc.write(msg.get_msgbuf())
+            self.relayed["to_fc"] += 1
+
+    def _answered(self, stamp_ms: int) -> None:
+        if self.answered_ms is None or stamp_ms > self.answered_ms:
+            self.answered_ms = stamp_ms
+        if self.free:
+            log.info("relay: the companion answers again (sample of %d ms): waiting for it again", stamp_ms)
+            self.free = False
+
+    def announce_frame(self, time_us: int, seq: int) -> None:
+        """A CAMERA_TRIGGER for the frame exposed at ``time_us`` (FC clock), to the companion."""
+        mavlink_fastpath.send(self.companion, mav.MAVLINK_MSG_ID_CAMERA_TRIGGER, time_us, seq)
+
+    def _settled(self) -> bool:
+        if not self.fc_heard:
+            return True  # the flight controller boots: the companion cannot have heard it yet
+        if not self.streams_asked:
+            return False
+        return self.imu_ms is None or (self.answered_ms is not None and self.answered_ms >= self.imu_ms)
+
+    def hold(self, meanwhile=lambda: None) -> None:
+        """Forward until the companion has answered what it was sent (the module docstring), or
+        ``timeout_s`` (wall) has passed; while the companion comes up, ``meanwhile()`` every 0.5 s
+        (the plant publishes its truth again: the run's observer starts the companion once it sees it)."""
+        self.poll()
+        if self.free or self._settled():
+            return
+        begin = time.perf_counter()
+        started = self.streams_asked
+        timeout_s = self.timeout_s if started else self.start_timeout_s
+        deadline = begin + timeout_s
+        fds = self._fds()
+        heartbeat_at = begin + _HEARTBEAT_AGAIN_S
+        while not self._settled():
+            now = time.perf_counter()
+            if not self.streams_asked and now >= heartbeat_at:  # a companion that starts now must hear it
+                self.companion.write(self._heartbeat)
+                meanwhile()
+                heartbeat_at = now + _HEARTBEAT_AGAIN_S
+            remaining = deadline - now
+            if remaining <= 0:
+                what = ("its stream request" if not self.streams_asked
+                        else f"its answer to the IMU sample of {self.imu_ms} ms")
+                log.warning("relay: no companion answer within %g s (%s): not waiting for it until it answers",
+                            timeout_s, what)
+                self.free = True
+                self.streams_asked = True  # a companion that asks for nothing is not waited for again
+                break
+            select.select(fds, [], [], min(remaining, _HEARTBEAT_AGAIN_S))
+            self.poll()
+        if not started:
+            log.info("relay: the companion asked for its streams after %.2f s (wall); the flight controller waited",
+                     time.perf_counter() - begin)
+        self.waits += 1
+        self.waited_s += time.perf_counter() - begin
