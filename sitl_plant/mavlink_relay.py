@@ -16,7 +16,7 @@ the bytes are forwarded as they came), and the plant holds its next physics answ
   or SET_ACTUATOR_CONTROL_TARGET stamped with its time) has been relayed to the flight controller.
 
 The flight controller waits for the physics, so the setpoint is in its socket before it runs
-another step. The companion's no-command answers (``NO_COMMAND_TYPE_MASK``: it has nothing to
+another step. Bad data (a broken frame, a bad CRC) is not forwarded: counted, logged once. The companion's no-command answers (``NO_COMMAND_TYPE_MASK``: it has nothing to
 command yet) are taken as answers and not forwarded. Each frame the plant publishes is announced
 to the companion with a CAMERA_TRIGGER from the flight controller's autopilot component, as a
 flight controller that triggers the camera sends it, so the companion's lockstep frame wait
@@ -32,7 +32,7 @@ import select
 import time
 
 from ibvs_common import mavlink_fastpath
-from ibvs_common.mavlink_io import NO_COMMAND_TYPE_MASK, mavutil, open_link
+from ibvs_common.mavlink_io import NO_COMMAND_TYPE_MASK, bad_data_reason, mavutil, open_link
 
 __all__ = ["MavlinkRelay"]
 
@@ -58,7 +58,7 @@ class MavlinkRelay:
         self.streams_asked = False
         self.imu_ms: int | None = None  # the newest relayed HIGHRES_IMU sample (FC ms)
         self.answered_ms: int | None = None  # the newest relayed answer's stamp (FC ms)
-        self.relayed = {"to_companion": 0, "to_fc": 0, "no_command": 0}
+        self.relayed = {"to_companion": 0, "to_fc": 0, "no_command": 0, "bad_data": 0}  # bad data: not forwarded
         self.waits = 0
         self.waited_s = 0.0
         self.free = False  # the companion stopped answering: not waited for until it answers again
@@ -75,6 +75,7 @@ class MavlinkRelay:
         for msg in mavlink_fastpath.messages(self.fc):
             kind = msg.get_type()
             if kind == "BAD_DATA":
+                self._bad(msg, "the flight controller")
                 continue
             if kind == "HIGHRES_IMU":
                 self.imu_ms = int(msg.time_usec) // 1000
@@ -85,6 +86,7 @@ class MavlinkRelay:
         for msg in mavlink_fastpath.messages(self.companion):
             kind = msg.get_type()
             if kind == "BAD_DATA":
+                self._bad(msg, "the companion")
                 continue
             if kind == "SET_ATTITUDE_TARGET":
                 self._answered(int(msg.time_boot_ms))
@@ -97,6 +99,12 @@ class MavlinkRelay:
                 self.streams_asked = True
             self.fc.write(msg.get_msgbuf())
             self.relayed["to_fc"] += 1
+
+    def _bad(self, msg, source: str) -> None:
+        self.relayed["bad_data"] += 1
+        if self.relayed["bad_data"] == 1:
+            log.warning("relay: bad data from %s not forwarded (%s; counted, logged once)", source,
+                        bad_data_reason(str(getattr(msg, "reason", ""))))
 
     def _answered(self, stamp_ms: int) -> None:
         if self.answered_ms is None or stamp_ms > self.answered_ms:
