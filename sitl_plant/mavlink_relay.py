@@ -72,22 +72,14 @@ class MavlinkRelay:
 
     def poll(self) -> None:
         """Forward whatever has arrived on both links."""
-        for msg in mavlink_fastpath.messages(self.fc):
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self._bad(msg, "the flight controller")
-                continue
+        for kind, msg in self._arrived(self.fc, "the flight controller"):
             if kind == "HIGHRES_IMU":
                 self.imu_ms = int(msg.time_usec) // 1000
             elif kind == "HEARTBEAT":
                 self.fc_heard, self._heartbeat = True, msg.get_msgbuf()
             self.companion.write(msg.get_msgbuf())
             self.relayed["to_companion"] += 1
-        for msg in mavlink_fastpath.messages(self.companion):
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self._bad(msg, "the companion")
-                continue
+        for kind, msg in self._arrived(self.companion, "the companion"):
             if kind == "SET_ATTITUDE_TARGET":
                 self._answered(int(msg.time_boot_ms))
                 if msg.type_mask & NO_COMMAND_TYPE_MASK == NO_COMMAND_TYPE_MASK:
@@ -99,6 +91,15 @@ class MavlinkRelay:
                 self.streams_asked = True
             self.fc.write(msg.get_msgbuf())
             self.relayed["to_fc"] += 1
+
+    def _arrived(self, link, source: str):
+        """(type, message) of each message waiting on ``link``; bad data counted, logged once, left out."""
+        for msg in mavlink_fastpath.messages(link):
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                self._bad(msg, source)
+            else:
+                yield kind, msg
 
     def _bad(self, msg, source: str) -> None:
         self.relayed["bad_data"] += 1
