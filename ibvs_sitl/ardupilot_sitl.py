@@ -25,8 +25,8 @@ from companion.config import CompanionConfig, load_companion_config
 from ibvs_sitl.shipped import configs_dir
 from sitl_plant.config import PlantConfig
 
-__all__ = ["ARDUPILOT_PARM", "ARDUPILOT_COMPANION", "LOCKSTEP_SPEEDUP", "SITL_ONLY_PARAMS", "companion_for_ardupilot",
-           "arducopter_args"]
+__all__ = ["ARDUPILOT_PARM", "ARDUPILOT_COMPANION", "LOCKSTEP_SPEEDUP", "SITL_ONLY_PARAMS", "ARDUCOPTER_RATE_LOOP_NM_S",
+           "companion_for_ardupilot", "arducopter_args"]
 
 ARDUPILOT_PARM = configs_dir() / "ardupilot" / "companion.parm"
 ARDUPILOT_COMPANION = configs_dir() / "ardupilot" / "companion.toml"
@@ -38,6 +38,13 @@ SITL_ONLY_PARAMS = {
     "FS_GCS_ENABLE": 0,
     "SIM_RATE_HZ": 1000,   # one servo packet per 1 ms physics step
 }
+
+ARDUCOPTER_RATE_LOOP_NM_S = (0.055, 0.055, 0.0575)
+"""What ArduCopter's rate loop applies with ``configs/ardupilot/companion.parm`` (N m per rad/s of
+rate error, FLU; measured: 63 % of a step in 7 ms). The companion's rate setpoint ``gyro + tau /
+rate_gain_nm_s`` reaches the vehicle as ``tau`` times this over ``rate_gain_nm_s``: 3.7 % of the
+law's roll and pitch torque at the shipped 1.5. The plant's emulated ArduCopter applies the whole
+torque unless its ``FC_RATE_K_*`` are set to these."""
 
 
 def companion_for_ardupilot(companion: CompanionConfig, fc_port: int, lockstep: bool = True) -> CompanionConfig:

@@ -37,6 +37,7 @@ from ibvs_sitl.case import Case, with_output
 from ibvs_sitl.plant_link import PlantLink
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.trajectory import Trajectory
+from sitl_plant.config import PlantConfig
 from sitl_plant.plant import Plant
 
 __all__ = ["InProcessRun", "simulate", "PAPER_CONDITIONS"]
@@ -56,12 +57,13 @@ _TICK_EVERY_S = 0.01
 class InProcessRun:
     """One in-process flight: :meth:`advance` steps the plant and the companion one physics step."""
 
-    def __init__(self, case: Case, companion: CompanionConfig | None = None, field_of_view: bool = True):
-        """``field_of_view = False``: the paper's projections, never out of view (a point behind
-        the camera still is)."""
+    def __init__(self, case: Case, companion: CompanionConfig | None = None, field_of_view: bool = True,
+                 plant: PlantConfig | None = None):
+        """``companion``, ``plant``: their configs instead of the case's; ``field_of_view = False``:
+        the paper's projections, never out of view (a point behind the camera still is)."""
         self.case = case
         self.field_of_view = field_of_view
-        self.plant = Plant(plant_config_for(case))
+        self.plant = Plant(plant or plant_config_for(case))
         config = companion or companion_config_for(case)
         self.store = FeatureStore(OnceLog(log))
         self.features: list[tuple[int, np.ndarray]] = []  # (time us, points) of each frame the step used
@@ -106,17 +108,18 @@ class InProcessRun:
 
 def simulate(case: Case, progress: Callable[[float], None] | None = None, output_mode: str | None = None,
              camera_stall: tuple[float, float] | None = None, companion: CompanionConfig | None = None,
-             paper_conditions: bool = False) -> Trajectory:
+             paper_conditions: bool = False, plant: PlantConfig | None = None) -> Trajectory:
     """Run ``case`` for its duration after the release; ``progress(sim_time_s)`` about once per sim second.
 
     ``output_mode``: ``rates`` or ``torque`` instead of the case's; ``camera_stall = (start,
     length)`` (s, the start after the release): no frames for that long, as the plant's
-    ``SIM_CAM_STALL_S`` does; ``companion``: its config instead of the case's;
+    ``SIM_CAM_STALL_S`` does; ``companion``, ``plant``: their configs instead of the case's (e.g.
+    another flight controller's rate loop);
     ``paper_conditions``: the paper's simulation (:data:`PAPER_CONDITIONS`)."""
     if paper_conditions:
         output_mode = "torque"
     run = InProcessRun(case if output_mode is None else with_output(case, output_mode), companion,
-                       field_of_view=not paper_conditions)
+                       field_of_view=not paper_conditions, plant=plant)
     case, plant, shell = run.case, run.plant, run.shell
     stall_start_us = None if camera_stall is None else int(round(camera_stall[0] * 1e6))
     rec = {k: [] for k in ("t", "p", "q", "s", "thrust", "torque", "sat")}
