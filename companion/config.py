@@ -220,6 +220,9 @@ def load_companion_config(path: str | Path | None = None, environ: dict[str, str
             tables[name]["mass_kg"] = 0.9
         values[name] = build(cls, tables[name], name)
     config = CompanionConfig(**values)
+    if config.output.attitude_from_spring and min(config.controller.k_spring[:2]) <= 0:
+        raise ConfigError("output.attitude_from_spring: needs controller.k_spring > 0 in roll and pitch "
+                          f"(the tilt it sends is the torque over the spring), got {list(config.controller.k_spring)}")
     if config.target.file:
         target_path = Path(config.target.file)
         if path and not target_path.is_absolute():

@@ -117,7 +117,8 @@ class ControlStep:
     def __post_init__(self) -> None:
         c = self.config
         self._supervisor = Supervisor(c.startup, c.failsafe)
-        self._mapper = SetpointMapper(c.output)
+        k = c.controller
+        self._mapper = SetpointMapper(c.output, spring=(k.k_spring[0], k.k_spring[1]), damping=k.gamma)
         self.s_star = np.array(c.target.s_star, dtype=float)
         self._offset = np.array(c.camera.offset_flu_m, dtype=float)
         self._gravity_filter = ComplementaryGravity(c.gravity.accel_gain_1_s)

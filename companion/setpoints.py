@@ -4,7 +4,12 @@
 FRD rad/s and thrust [0, 1]; with ``rates_with_attitude``, type_mask 0 and the
 attitude measured at the same sample as the attitude target, so that a flight
 controller that integrates commanded rates into an attitude target (ArduCopter's
-GUIDED) has it follow the vehicle instead of accumulating the rate errors. The torque is flown through the flight
+GUIDED) has it follow the vehicle instead of accumulating the rate errors. With
+``attitude_from_spring``, type_mask 0 again, but the attitude is the one at which eq. 56's torque
+less its damping is zero: the measured attitude turned by ``(tau + gamma gyro) / K`` about the
+body's roll and pitch axes (``K`` the spring), with zero roll and pitch rates and the yaw as a rate
+(as below), for a flight controller to fly with its own attitude and rate loops; ArduCopter's
+GUIDED does that, where its rate loop is too weak to fly the torque (docs/ardupilot.md). The torque is flown through the flight
 controller's rate loop ``tau = k (rate_sp - gyro)`` by sending
 ``rate_sp = gyro + tau / k``, with ``gyro`` the rate of the same IMU sample
 the FC uses (exact against sitl-plant; against PX4 set ``k`` to its rate-loop
@@ -20,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from ibvs_common.frames import floats, flu_to_frd, quat_enu_flu_to_ned_frd
+from ibvs_common.frames import floats, flu_to_frd, quat_enu_flu_to_ned_frd, turned
 
 __all__ = ["OutputConfig", "RateCommand", "TorqueCommand", "SetpointMapper"]
 
@@ -39,6 +44,7 @@ class OutputConfig:
 
     mode: Literal["rates", "torque"] = "rates"
     rates_with_attitude: bool = False
+    attitude_from_spring: bool = False
     thrust_max_n: float = 24.0
     torque_max_nm: tuple[float, float, float] = (2.0, 2.0, 0.5)
     rate_gain_nm_s: tuple[float, float, float] = (1.5, 1.5, 1.5)
@@ -71,9 +77,13 @@ class TorqueCommand:
 
 @dataclass
 class SetpointMapper:
-    """Maps controller outputs to one of the two commands, counting saturation."""
+    """Maps controller outputs to one of the two commands, counting saturation. ``spring``: eq.
+    56's ``K`` in roll and pitch (N m/rad, FLU) and ``damping`` its ``gamma`` (N m s/rad), for
+    ``attitude_from_spring``."""
 
     config: OutputConfig
+    spring: tuple[float, float] = (100.0, 100.0)
+    damping: float = 1.5
     thrust_saturations: int = 0
     torque_saturations: int = 0
 
@@ -87,10 +97,15 @@ class SetpointMapper:
     def map(self, thrust_n: float, torque_flu_nm: np.ndarray, gyro_flu_rad_s: np.ndarray,
             attitude_enu_flu: np.ndarray | None = None) -> RateCommand | TorqueCommand:
         """The command of eq. 56's thrust (N) and torque (N m, FLU) at the IMU sample's rate
-        (rad/s, FLU) and attitude (w, x, y, z: FLU -> ENU; sent only with ``rates_with_attitude``)."""
+        (rad/s, FLU) and attitude (w, x, y, z: FLU -> ENU; with ``rates_with_attitude``, or the
+        spring's attitude from it with ``attitude_from_spring``)."""
         thrust = self._thrust(thrust_n)
         if self.config.mode == "rates":  # rate_sp = gyro + tau / rate_gain, FLU -> FRD, in plain floats
             (gx, gy, gz), (tx, ty, tz), (kx, ky, kz) = floats(gyro_flu_rad_s), floats(torque_flu_nm), self.config.rate_gain_nm_s
+            if self.config.attitude_from_spring and attitude_enu_flu is not None:
+                (sx, sy), d = self.spring, self.damping
+                target = np.array(turned(*floats(attitude_enu_flu), (tx + d * gx) / sx, (ty + d * gy) / sy, 0.0, 1.0))
+                return RateCommand((0.0, 0.0, -(gz + tz / kz)), thrust, quat_enu_flu_to_ned_frd(target))
             attitude = None
             if self.config.rates_with_attitude and attitude_enu_flu is not None:
                 attitude = quat_enu_flu_to_ned_frd(np.asarray(attitude_enu_flu, dtype=float))

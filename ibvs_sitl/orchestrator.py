@@ -366,7 +366,7 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         (folder / "ardupilot").mkdir(exist_ok=True)
         ardupilot_args = arducopter_args(options.ardupilot_bin, folder, plant, json_port, base_port,
                                          fc_port if options.realtime else relay_port, options.ardupilot_truth_attitude,
-                                         options.realtime)
+                                         options.realtime, level=companion.level.enabled)
     px4 = None
     if options.px4_build is not None:
         instance = free_px4_instance()

@@ -126,6 +126,33 @@ def test_rate_mapping_inverts_the_fc_rate_loop_in_frd():
     np.testing.assert_allclose(cmd.rates_frd_rad_s, [flu[0], -flu[1], -flu[2]])
 
 
+def test_the_spring_attitude_is_where_the_torque_less_its_damping_is_zero():
+    """``attitude_from_spring``: the measured attitude turned by (tau + gamma gyro) / K in roll and
+    pitch, zero roll and pitch rates, the yaw as the rate mapping's; an attitude loop of gain a
+    then asks for a (tau + gamma gyro) / K in roll and pitch (the plant's, as ArduCopter's)."""
+    from ibvs_common.frames import quat_ned_frd_to_enu_flu
+    from sitl_plant.flight_controller import FcParams, FlightController
+
+    mapper = SetpointMapper(OutputConfig(mode="rates", attitude_from_spring=True, rate_gain_nm_s=(1.5, 1.5, 0.5)),
+                            spring=(20.0, 25.0), damping=1.5)
+    gyro, torque, attitude = np.array([0.1, -0.2, 0.3]), np.array([0.4, -0.6, 0.05]), quat_from_euler(0.1, -0.2, 0.7)
+    cmd = mapper.map(12.0, torque, gyro, attitude)
+    assert isinstance(cmd, RateCommand) and cmd.thrust_norm == pytest.approx(0.5)
+    np.testing.assert_allclose(cmd.rates_frd_rad_s, [0.0, 0.0, -(0.3 + 0.05 / 0.5)])
+    turn = np.array([(0.4 + 1.5 * 0.1) / 20.0, (-0.6 + 1.5 * -0.2) / 25.0, 0.0])
+    asked = FlightController(FcParams(attitude_gain_1_s=(12.0, 12.0, 4.5))).attitude_loop(attitude, quat_ned_frd_to_enu_flu(cmd.attitude_ned_frd))
+    np.testing.assert_allclose(asked, [12.0, 12.0, 4.5] * turn, atol=1e-12)
+    # without the attitude (none measured yet) it maps to rates as ever
+    assert SetpointMapper(OutputConfig(attitude_from_spring=True)).map(12.0, torque, gyro).attitude_ned_frd is None
+
+
+def test_attitude_from_spring_without_a_spring_is_a_config_error(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[output]\nattitude_from_spring = true\n[controller]\nk_spring = [0.0, 10.0, 10.0]\n")
+    with pytest.raises(ConfigError, match="attitude_from_spring"):
+        load_companion_config(path, environ={})
+
+
 def test_torque_mapping_normalizes_and_counts_saturation():
     mapper = SetpointMapper(OutputConfig(mode="torque", torque_max_nm=(2.0, 2.0, 0.5)))
     cmd = mapper.map(30.0, np.array([1.0, -1.0, 0.25]), np.zeros(3))
