@@ -103,7 +103,7 @@ class SetpointMapper:
         if self.config.mode == "rates":  # rate_sp = gyro + tau / rate_gain, FLU -> FRD, in plain floats
             (gx, gy, gz), (tx, ty, tz), (kx, ky, kz) = floats(gyro_flu_rad_s), floats(torque_flu_nm), self.config.rate_gain_nm_s
             if self.config.attitude_from_spring and attitude_enu_flu is not None:
-                (sx, sy), d = self.spring, self.damping
+                (sx, sy), d = self.spring, self.damping  # turned for 1 s at a rate = by that rotation vector
                 target = np.array(turned(*floats(attitude_enu_flu), (tx + d * gx) / sx, (ty + d * gy) / sy, 0.0, 1.0))
                 return RateCommand((0.0, 0.0, -(gz + tz / kz)), thrust, quat_enu_flu_to_ned_frd(target))
             attitude = None
