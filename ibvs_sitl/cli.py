@@ -111,7 +111,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     run.add_argument("--output-mode", choices=["rates", "torque"], help="setpoints: body rates or torque (default: the case's, rates)")
     run.add_argument("--duration", type=float, help="sim seconds after release (default: the case's)")
-    run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep (with --ardupilot-bin: ArduPilot at --speedup 1, its companion link direct)")
+    run.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep (with --ardupilot-bin: ArduPilot at --speedup 1; with --px4-build: PX4 "
+                          "paced at the wall clock; either way the companion talks to the flight stack directly)")
     run.add_argument("--control-rate", type=float, metavar="HZ",
                      help="the companion's setpoint rate (physics and the FC's rate loop stay at 1 kHz; default: the "
                           "case's, or 250 for body rates and 1000 for torque; 1000: the paper's 1 kHz)")
@@ -141,7 +142,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--ardupilot-truth-attitude", action="store_true", help="ArduPilot uses SITL's truth attitude, not EKF3")
     run.add_argument("--px4-build", metavar="DIR",
                      help="with --flight-stack px4: fly a real PX4 SITL build (PX4's build/px4_sitl_default), the plant "
-                          "as its external simulator, paced at the wall clock; PX4 binds UDP ports on every interface, so "
+                          "as its external simulator, in lockstep with PX4 and the companion (the companion's IMU and attitude "
+                          "from the plant; --realtime: paced at the wall clock, on PX4's EKF2); PX4 binds UDP ports on every interface, so "
                           "the run goes into a private network namespace where unshare can make one (docs/px4.md)")
     run.add_argument("--host-network", action="store_true",
                      help="with --px4-build or --ardupilot-bin: stay in the host's network namespace (the flight stack's "

@@ -54,7 +54,7 @@ from ibvs_sitl.child_process import ChildFailed, ChildProcess, free_port, stop_a
 from ibvs_sitl.figure import write_figure
 from ibvs_sitl.mcap_log import write_bag
 from ibvs_sitl.metrics import summarize
-from ibvs_sitl.px4_sitl import companion_for_px4, free_px4_instance, px4_command, simulator_port
+from ibvs_sitl.px4_sitl import companion_for_px4, free_px4_instance, onboard_port, px4_command, simulator_port
 from ibvs_sitl.run_configs import companion_config_for, plant_config_for
 from ibvs_sitl.shipped import SITL_COMPANION, SITL_PLANT
 from ibvs_sitl.trajectory import Trajectory
@@ -370,7 +370,8 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
     px4 = None
     if options.px4_build is not None:
         instance = free_px4_instance()
-        companion = companion_for_px4(companion, instance)
+        px4_relay_port = None if options.realtime else free_port(socket.SOCK_DGRAM)
+        companion = companion_for_px4(companion, instance, px4_relay_port)
         px4 = px4_command(options.px4_build, folder, instance)
     plant_path, companion_path = write_configs(case, case_path, plant, companion, folder)
     py = sys.executable
@@ -379,8 +380,13 @@ def run_sitl(case_path: str | Path, options: SitlOptions, out_root: Path,
         plant_args += ["--physics-backend", "ardupilot-json", "--json-port", str(json_port)]
         if not options.realtime:
             plant_args += ["--relay-fc", f"udpin:127.0.0.1:{relay_port}", "--relay-companion", f"udpout:127.0.0.1:{fc_port}"]
-    if px4 is not None:  # PX4's lockstep is with the plant; the companion is paced by the wall clock
-        plant_args += ["--physics-backend", "px4-hil", "--hil-port", str(simulator_port(instance)), "--clock", "realtime"]
+    if px4 is not None:
+        plant_args += ["--physics-backend", "px4-hil", "--hil-port", str(simulator_port(instance))]
+        if options.realtime:  # PX4's lockstep is with the plant; the companion is paced by the wall clock
+            plant_args += ["--clock", "realtime"]
+        else:  # the companion in the lockstep too, through the plant's relay of PX4's onboard link
+            plant_args += ["--clock", "lockstep", "--relay-fc", f"udpin:127.0.0.1:{onboard_port(instance)}",
+                           "--relay-companion", f"udpout:127.0.0.1:{px4_relay_port}"]
     companion_args = [py, "-m", "companion.daemon", "--config", str(companion_path), "--tlog", str(folder / "companion.tlog"),
                       "--log-level", options.log_level]
     children: list[ChildProcess] = []

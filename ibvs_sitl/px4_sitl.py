@@ -3,12 +3,15 @@ controller, between the plant (its external simulator) and the companion.
 
 Three processes:
 
-* ``sitl-plant --physics-backend px4-hil --clock realtime`` (:mod:`sitl_plant.px4_hil_backend`):
-  physics, sensors and camera, on TCP ``4560 + i``;
+* ``sitl-plant --physics-backend px4-hil`` (:mod:`sitl_plant.px4_hil_backend`): physics, sensors
+  and camera, on TCP ``4560 + i``. In lockstep (the default) it also relays PX4's onboard link to
+  the companion and gives the companion its IMU and attitude, so all three advance together;
+  with ``--realtime`` it paces PX4 at the wall clock and the companion talks to PX4 directly;
 * PX4 (``DIR/bin/px4 -i i``) with the airframe ``configs/px4/22100_ibvs_plus``, copied into a
   copy of ``DIR/etc`` in the run folder (the build is not touched): EKF2, commander, OFFBOARD,
   the rate controller and the control allocation;
-* ``ibvs-companion`` on PX4's onboard link: PX4 sends it to UDP ``14540 + i``.
+* ``ibvs-companion`` on PX4's onboard link (PX4 sends it to UDP ``14540 + i``), through the
+  plant's relay in lockstep.
 
 ``i`` is the first PX4 instance whose ports are free here. PX4 binds its UDP ports (14580,
 18570, 14280, 13030, each ``+ i``) on every interface, so the whole run (the three processes and
@@ -31,7 +34,7 @@ from companion.config import CompanionConfig
 from ibvs_sitl.shipped import configs_dir
 
 __all__ = ["PX4_AIRFRAME", "PX4_MODEL", "PRIVATE_NETWORK_ENV", "px4_binary", "free_px4_instance", "simulator_port",
-           "companion_for_px4", "px4_command", "private_network_command", "PX4_RATE_GAIN_NM_S"]
+           "companion_for_px4", "onboard_port", "px4_command", "private_network_command", "PX4_RATE_GAIN_NM_S"]
 
 PX4_AIRFRAME = configs_dir() / "px4" / "22100_ibvs_plus"
 PX4_MODEL = "ibvs_plus"
@@ -75,12 +78,19 @@ def simulator_port(instance: int) -> int:
     return _SIMULATOR_PORT + instance
 
 
-def companion_for_px4(companion: CompanionConfig, instance: int) -> CompanionConfig:
-    """``companion`` (the case's target and gains) on PX4's onboard link, out of lockstep (PX4's
-    lockstep is with its simulator; the companion talks to it over UDP), with the torque-to-rate
-    gain measured for PX4 (:data:`PX4_RATE_GAIN_NM_S`)."""
-    return dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=f"udpin:127.0.0.1:{14540 + instance}", autopilot="px4"),
-                      clock=dc.replace(companion.clock, lockstep=False),
+def onboard_port(instance: int) -> int:
+    """The UDP port PX4 instance ``instance`` sends its onboard link (the companion's) to."""
+    return 14540 + instance
+
+
+def companion_for_px4(companion: CompanionConfig, instance: int, relay_port: int | None = None) -> CompanionConfig:
+    """``companion`` (the case's target and gains) with the torque-to-rate gain measured for PX4
+    (:data:`PX4_RATE_GAIN_NM_S`): with ``relay_port``, in the lockstep, on the plant's relay of
+    PX4's onboard link (it listens on UDP ``relay_port``); without, on PX4's onboard link itself,
+    paced by the wall clock."""
+    url = f"udpin:127.0.0.1:{relay_port if relay_port is not None else onboard_port(instance)}"
+    return dc.replace(companion, mavlink=dc.replace(companion.mavlink, url=url, autopilot="px4"),
+                      clock=dc.replace(companion.clock, lockstep=relay_port is not None),
                       output=dc.replace(companion.output, rate_gain_nm_s=PX4_RATE_GAIN_NM_S))
 
 

@@ -19,6 +19,7 @@ def step_under(plant: Plant, camera, thrust_n: float, torque_nm, truth_every: in
     """Advance ``plant`` one step under ``thrust_n`` (N, +z body) and ``torque_nm`` (N m, FLU);
     ``camera`` is the process's :class:`sitl_plant.camera_publisher.CameraPublisher`. Returns the
     frame published at this step, if one was due."""
+    plant.release_if_spun_up(thrust_n)  # before the frame: the release restarts the camera's clock
     frame = None
     if plant.frame_due():
         taken_ns = time.monotonic_ns()  # for frames stamped as a camera driver on the companion stamps them

@@ -23,6 +23,16 @@ flight controller that triggers the camera sends it, so the companion's lockstep
 applies. A wait longer than ``timeout_s`` (wall; at the start ``start_timeout_s``, as a companion
 takes seconds to come up) stops waiting until the companion answers again (logged): a companion
 that stopped or landed must not stall the flight controller.
+
+With ``samples_from_plant`` (PX4, :mod:`sitl_plant.px4_hil_backend`) the companion's IMU and
+attitude come from the plant, not from the flight controller: PX4's ``mavlink`` module streams at
+the wall clock, not in its lockstep, so which 4 ms step a streamed sample belongs to, and whether
+a step has one at all, is a race (docs/px4.md). The plant sends the companion HIGHRES_IMU and
+ATTITUDE_QUATERNION of each step (:meth:`MavlinkRelay.give_sample`), the flight controller's own
+are not forwarded, and the companion's SET_MESSAGE_INTERVAL for them is acknowledged here. Once
+the companion's answer has been forwarded, a TIMESYNC request goes to the flight controller and
+the step is held until its reply: the flight controller handles one link's messages in order, so
+the reply proves the setpoint has been taken before the next step's sensors.
 """
 
 from __future__ import annotations
@@ -40,6 +50,10 @@ log = logging.getLogger("sitl_plant.relay")
 mav = mavutil.mavlink
 _AUTOPILOT = (1, 1)
 """The flight controller's system and component: the frames' CAMERA_TRIGGER comes from it."""
+_BRIDGE = (1, mav.MAV_COMP_ID_UDP_BRIDGE)
+"""The relay's own ids for its TIMESYNC barrier to the flight controller (PX4 refuses commands from its own ids)."""
+_PLANT_STREAMS = (mav.MAVLINK_MSG_ID_HIGHRES_IMU, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+"""With ``samples_from_plant``: the messages the plant sends the companion instead of the flight controller."""
 _HEARTBEAT_AGAIN_S = 0.5
 """While the flight controller is held for the companion to come up, its newest HEARTBEAT is sent
 to the companion again this often (wall s)."""
@@ -49,8 +63,10 @@ class MavlinkRelay:
     """The flight controller's link (``fc_url``, e.g. ``udpin:127.0.0.1:P`` that ArduPilot's
     ``--serial0 udpclient:`` sends to) and the companion's (``companion_url``), joined."""
 
-    def __init__(self, fc_url: str, companion_url: str, timeout_s: float, start_timeout_s: float = 60.0):
-        self.fc = open_link(fc_url, *_AUTOPILOT)
+    def __init__(self, fc_url: str, companion_url: str, timeout_s: float, start_timeout_s: float = 60.0,
+                 samples_from_plant: bool = False):
+        self.samples_from_plant = samples_from_plant
+        self.fc = open_link(fc_url, *_BRIDGE)
         self.companion = open_link(companion_url, *_AUTOPILOT)
         self.timeout_s, self.start_timeout_s = timeout_s, start_timeout_s
         self.fc_heard = False  # a HEARTBEAT of the flight controller relayed
@@ -58,7 +74,10 @@ class MavlinkRelay:
         self.streams_asked = False
         self.imu_ms: int | None = None  # the newest relayed HIGHRES_IMU sample (FC ms)
         self.answered_ms: int | None = None  # the newest relayed answer's stamp (FC ms)
-        self.relayed = {"to_companion": 0, "to_fc": 0, "no_command": 0, "bad_data": 0}  # bad data: not forwarded
+        self.relayed = {"to_companion": 0, "to_fc": 0, "no_command": 0, "bad_data": 0,  # bad data: not forwarded
+                        "replaced": 0, "barriers": 0}  # the FC's samples the plant's replace; TIMESYNC barriers
+        self._barrier_due = False  # an answer went to the flight controller since the last barrier
+        self._barrier_ts1: int | None = None  # the barrier request awaiting its reply (negative: never the companion's)
         self.waits = 0
         self.waited_s = 0.0
         self.free = False  # the companion stopped answering: not waited for until it answers again
@@ -73,10 +92,17 @@ class MavlinkRelay:
     def poll(self) -> None:
         """Forward whatever has arrived on both links."""
         for kind, msg in self._arrived(self.fc, "the flight controller"):
+            if kind in ("HIGHRES_IMU", "ATTITUDE_QUATERNION") and self.samples_from_plant:
+                self.relayed["replaced"] += 1
+                continue
             if kind == "HIGHRES_IMU":
                 self.imu_ms = int(msg.time_usec) // 1000
             elif kind == "HEARTBEAT":
                 self.fc_heard, self._heartbeat = True, msg.get_msgbuf()
+            elif kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 < 0:  # the reply to a barrier
+                if msg.ts1 == self._barrier_ts1:
+                    self._barrier_ts1 = None
+                continue
             self.companion.write(msg.get_msgbuf())
             self.relayed["to_companion"] += 1
         for kind, msg in self._arrived(self.companion, "the companion"):
@@ -85,10 +111,16 @@ class MavlinkRelay:
                 if msg.type_mask & NO_COMMAND_TYPE_MASK == NO_COMMAND_TYPE_MASK:
                     self.relayed["no_command"] += 1
                     continue  # the lockstep's own answer: nothing for the flight controller
+                self._barrier_due = self.samples_from_plant
             elif kind == "SET_ACTUATOR_CONTROL_TARGET":
                 self._answered(int(msg.time_usec) // 1000)
+                self._barrier_due = self.samples_from_plant
             elif kind == "COMMAND_LONG" and msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
                 self.streams_asked = True
+                if self.samples_from_plant and int(msg.param1) in _PLANT_STREAMS:
+                    self.companion.mav.command_ack_send(msg.command, mav.MAV_RESULT_ACCEPTED, 0, 0,
+                                                        msg.get_srcSystem(), msg.get_srcComponent())
+                    continue  # the plant sends these
             self.fc.write(msg.get_msgbuf())
             self.relayed["to_fc"] += 1
 
@@ -114,6 +146,16 @@ class MavlinkRelay:
             log.info("relay: the companion answers again (sample of %d ms): waiting for it again", stamp_ms)
             self.free = False
 
+    def give_sample(self, time_ms: int, messages) -> None:
+        """With ``samples_from_plant``: the step's IMU sample and attitude, ``messages`` as
+        (pymavlink send method, arguments) from the flight controller's ids, to the companion;
+        stamped ``time_ms`` (FC clock), the stamp its answer carries. Not before it asked for them."""
+        if not self.streams_asked or self.free:
+            return
+        for method, args in messages:
+            mavlink_fastpath.send_named(self.companion, method, args)
+        self.imu_ms = time_ms
+
     def announce_frame(self, time_us: int, seq: int) -> None:
         """A CAMERA_TRIGGER for the frame exposed at ``time_us`` (FC clock), to the companion."""
         mavlink_fastpath.send(self.companion, mav.MAVLINK_MSG_ID_CAMERA_TRIGGER, time_us, seq)
@@ -123,7 +165,18 @@ class MavlinkRelay:
             return True  # the flight controller boots: the companion cannot have heard it yet
         if not self.streams_asked:
             return False
-        return self.imu_ms is None or (self.answered_ms is not None and self.answered_ms >= self.imu_ms)
+        answered = self.imu_ms is None or (self.answered_ms is not None and self.answered_ms >= self.imu_ms)
+        return answered and self._barrier_passed()
+
+    def _barrier_passed(self) -> bool:
+        """Whether the flight controller has replied to a TIMESYNC sent after the newest answer
+        forwarded to it (sends that request when due)."""
+        if self._barrier_due:
+            self._barrier_due = False
+            self.relayed["barriers"] += 1
+            self._barrier_ts1 = -self.relayed["barriers"]
+            self.fc.mav.timesync_send(0, self._barrier_ts1)
+        return self._barrier_ts1 is None
 
     def hold(self, meanwhile=lambda: None) -> None:
         """Forward until the companion has answered what it was sent (the module docstring), or
@@ -147,10 +200,11 @@ class MavlinkRelay:
             remaining = deadline - now
             if remaining <= 0:
                 what = ("its stream request" if not self.streams_asked
-                        else f"its answer to the IMU sample of {self.imu_ms} ms")
-                log.warning("relay: no companion answer within %g s (%s): not waiting for it until it answers",
+                        else f"the flight controller's TIMESYNC reply after the answer to {self.imu_ms} ms"
+                        if self._barrier_ts1 is not None else f"its answer to the IMU sample of {self.imu_ms} ms")
+                log.warning("relay: waited %g s for %s: not waiting for the companion until it answers again",
                             timeout_s, what)
-                self.free = True
+                self.free, self._barrier_ts1 = True, None
                 self.streams_asked = True  # a companion that asks for nothing is not waited for again
                 break
             select.select(fds, [], [], min(remaining, _HEARTBEAT_AGAIN_S))

@@ -75,6 +75,7 @@ class Plant:
         self.commanded_torque_nm = (0.0, 0.0, 0.0)
         self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
+        self._frames_from_k = 0  # the step the camera's frame clock counts from
         sensing = config.sensing
         self.attitude_error = AttitudeError(sensing.attitude_bias_deg, sensing.attitude_noise_deg,
                                             sensing.attitude_noise_time_s, self.step_s, config.seed)
@@ -104,6 +105,11 @@ class Plant:
         ``[sensing]`` attitude bias and noise."""
         quat = self._state.quat if self._state is not None else np.array(self._floats[6:10])
         return self.attitude_error.reported(quat)
+
+    @property
+    def release_step(self) -> int | None:
+        """The step at which the vehicle was released (None: not yet)."""
+        return None if self.release_time_us is None else int(round(self.release_time_us * 1e-6 / self.step_s))
 
     @property
     def time_s(self) -> float:
@@ -156,8 +162,9 @@ class Plant:
         return self._renderer
 
     def frame_due(self) -> bool:
-        """A frame is taken every image period, except during an injected camera stall."""
-        return self.k % self._image_every == 0 and self.time_s >= self.camera_stalled_until_s
+        """A frame is taken every image period, except during an injected camera stall; counted
+        from the start, or under an external flight controller from the release."""
+        return (self.k - self._frames_from_k) % self._image_every == 0 and self.time_s >= self.camera_stalled_until_s
 
     def stall_camera(self, seconds: float) -> None:
         """Fault injection: publish no frames for the next ``seconds`` of sim time."""
@@ -200,14 +207,23 @@ class Plant:
 
     def advance_external(self, thrust_n: float, torque_nm: np.ndarray) -> None:
         """One step under a wrench an external flight controller's rotors made (N, N m FLU; the
-        rotors' limits already applied), e.g. ArduPilot's over its JSON interface. A held vehicle
-        is released once the rotors carry a tenth of its weight (it has been armed and spun up; eq. 56
-        may ask for less than the weight at the start, as Case 1's descent from 5.5 m does)."""
+        rotors' limits already applied), e.g. ArduPilot's over its JSON interface; a held vehicle
+        is released first if the rotors carry enough (:meth:`release_if_spun_up`)."""
         self.commanded_thrust_n, self.commanded_torque_nm = thrust_n, np.asarray(torque_nm, dtype=float)
+        self.release_if_spun_up(thrust_n)
+        self._integrate(thrust_n, self.commanded_torque_nm, through_mixer=False)
+
+    def release_if_spun_up(self, thrust_n: float) -> None:
+        """Under an external flight controller, a held vehicle is released once the rotors carry a
+        tenth of its weight (N; it has been armed and spun up; eq. 56 may ask for less than the
+        weight at the start, as Case 1's descent from 5.5 m does). The camera's frame clock starts
+        again at this step, so a frame of the still vehicle is due now: a real flight stack's boot
+        and arming take a different number of steps in each run, and the frames must keep their
+        phase to the release, not to the start, for two runs to see the same flight."""
         if self.held and thrust_n >= _SPUN_UP_SHARE * self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2:
             self.fc.armed = True  # the external flight controller's, as far as the truth record can tell
             self._release()
-        self._integrate(thrust_n, self.commanded_torque_nm, through_mixer=False)
+            self._frames_from_k = self.k
 
     def _release(self) -> None:
         self.held = False

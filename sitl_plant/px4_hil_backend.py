@@ -20,11 +20,21 @@ PX4's multicopter rate) of sim time:
    the sensors are sent again, logged once.
 
 With ``[clock] mode = "realtime"`` (``--clock realtime``) the exchanges are also paced at the
-wall clock, for a companion that is not in PX4's lockstep (it never is: PX4 runs it over UDP);
-in ``lockstep`` mode PX4 and the plant run as fast as they can.
+wall clock, for a companion that talks to PX4 directly over UDP, out of the lockstep; in
+``lockstep`` mode PX4 and the plant run as fast as they can (and as the companion answers, with
+the relay below).
 
 A vehicle held at a case's start pose is released once PX4's rotors carry a tenth of its weight
 (armed and spun up), as with ArduPilot's JSON backend.
+
+With ``relay_urls`` (``--relay-fc udpin:127.0.0.1:14540 --relay-companion URL``) the companion is
+in the lockstep too: PX4's onboard link goes through :class:`sitl_plant.mavlink_relay.MavlinkRelay`
+with the samples from the plant. After PX4's answer for a step, the companion is sent the step's
+HIGHRES_IMU and ATTITUDE_QUATERNION (the same IMU sample PX4 got, the case's reported attitude;
+FRD, NED), and the next physics steps wait until its setpoint has been taken by PX4 (the relay's
+TIMESYNC barrier). PX4 flies it from the next step on, 4 ms later, as it would a setpoint that
+came over its offboard link in flight. Two runs then see the same inputs at the same steps,
+whatever the host's load; PX4's EKF2 keeps running, but the companion does not fly on it.
 """
 
 from __future__ import annotations
@@ -42,10 +52,13 @@ from ibvs_common.mavlink_io import bad_data_reason, mavutil, open_link
 from sitl_plant.ardupilot_json import FRAMES, wrench
 from sitl_plant.external_step import step_under
 from sitl_plant.json_backend import DEFAULT_ROTOR_MAX_N
+from sitl_plant.mavlink_relay import MavlinkRelay
+from sitl_plant.personality import personality_of
 from sitl_plant.plant import Plant
 from sitl_plant.px4_hil import hil_gps, hil_sensor, hil_state_quaternion, motor_thrusts
+from sitl_plant.telemetry import StepTelemetry
 
-__all__ = ["Px4HilBackend", "HIL_PERIOD_S"]
+__all__ = ["Px4HilBackend", "HIL_PERIOD_S", "sensor_noise"]
 
 log = logging.getLogger("sitl_plant.px4_hil")
 mav = mavutil.mavlink
@@ -112,16 +125,21 @@ class Px4HilBackend:
     one exchange of sensors for actuator controls per ``hil_period_s`` (module docstring)."""
 
     def __init__(self, plant: Plant, address: str = "127.0.0.1", port: int = 4560, frame: str = "+",
-                 hil_period_s: float = HIL_PERIOD_S):
+                 hil_period_s: float = HIL_PERIOD_S, relay_urls: tuple[str, str] | None = None):
+        """``relay_urls``: (PX4's onboard link, the companion's side) to relay, keeping the
+        companion in the lockstep (module docstring); None: PX4 talks to the companion directly."""
         c = plant.config
         self.plant, self.address, self.port, self.hil_period_s = plant, address, port, hil_period_s
+        self.relay_urls, self.relay = relay_urls, None
+        self.frames = []  # published since the companion was last given a sample (lockstep relay)
+        self.personality = personality_of("px4")
         self.geometry = FRAMES[frame]
         self.max_thrust = c.rotors.max_thrust_n if math.isfinite(c.rotors.max_thrust_n) else DEFAULT_ROTOR_MAX_N
         self.steps = max(1, round(hil_period_s / plant.step_s))
         self.gps_steps = max(self.steps, round(GPS_PERIOD_S / plant.step_s))
         self.origin = (c.gps.origin_lat_deg, c.gps.origin_lon_deg, c.gps.origin_alt_m)
         self.rejected = OnceLog(log)
-        self.rng = np.random.default_rng((c.seed, 4560))  # the sensor noise PX4's validators need
+        self.seed = c.seed  # of the sensor noise PX4's validators need: drawn per step (_send_sensors)
         self.truth_every = max(1, round(1.0 / (c.telemetry.position_rate_hz * plant.step_s)))
         self.thrust, self.torque = 0.0, (0.0, 0.0, 0.0)
         self.exchanges, self.next_state_us, self.next_gps_k = 0, 0, 0
@@ -132,19 +150,36 @@ class Px4HilBackend:
     def open(self, stack: ExitStack) -> None:
         self.px4 = _Px4Link(self.address, self.port, self.rejected)
         stack.callback(self.px4.close)
+        if self.relay_urls is not None:
+            self.relay = MavlinkRelay(*self.relay_urls, self.plant.config.clock.lockstep_timeout_s, samples_from_plant=True)
+            stack.callback(self.relay.close)
 
     def start(self, camera, stop, report) -> str:
         self.camera = camera
         self._advance()  # the first exchange is one period in, as PX4's Gazebo plugin starts
+        relay = f", companion link relayed {' <-> '.join(self.relay_urls)} (lockstep)" if self.relay_urls else ""
         return (f"physics backend px4-hil on tcp {self.address}:{self.port}, frame {self.geometry.name}, rotor max "
-                f"{self.max_thrust:.2f} N (f = f_max u), exchange every {self.steps} steps of {self.plant.step_s:.4f} s")
+                f"{self.max_thrust:.2f} N (f = f_max u), exchange every {self.steps} steps of {self.plant.step_s:.4f} s{relay}")
 
     def status(self) -> dict:
         return {"released": not self.plant.held}
 
     def _advance(self) -> None:
         for _ in range(self.steps):
-            step_under(self.plant, self.camera, self.thrust, self.torque, self.truth_every, log)
+            frame = step_under(self.plant, self.camera, self.thrust, self.torque, self.truth_every, log)
+            if frame is not None and self.relay is not None:
+                self.frames.append(frame)
+
+    def _companion_step(self) -> None:
+        """The lockstep relay's turn: announce the frames, give the companion this step's sample,
+        and hold until its answer has been taken by PX4."""
+        relay, plant = self.relay, self.plant
+        for frame in self.frames:
+            relay.announce_frame(frame.stamp_ns // 1000, frame.seq)
+        self.frames.clear()
+        telemetry = StepTelemetry(plant, self.personality)
+        relay.give_sample(plant.fc_time_ms, [telemetry.message("HIGHRES_IMU"), telemetry.message("ATTITUDE_QUATERNION")])
+        relay.hold(meanwhile=lambda: self.camera.publish_truth(plant))
 
     def run_once(self) -> None:
         """One exchange: sensors out, PX4's actuator controls in, the physics steps of one period."""
@@ -154,7 +189,7 @@ class Px4HilBackend:
             if ahead > 0:
                 time.sleep(ahead)
         send_gps = plant.k >= self.next_gps_k
-        _send_sensors(px4, plant, self.origin, send_gps, self.rng)
+        _send_sensors(px4, plant, self.origin, send_gps, self.seed)
         if px4.state_interval_us and plant.time_us >= self.next_state_us:
             px4.conn.mav.hil_state_quaternion_send(*hil_state_quaternion(plant.time_us, plant.state, plant.imu_sample.accel_m_s2,
                                                                          self.origin))
@@ -180,14 +215,36 @@ class Px4HilBackend:
             self.thrust, self.torque = wrench(self.geometry, motor_thrusts(controls.controls, self.max_thrust), rotors.arm_m,
                                               rotors.torque_ratio_m)
         self.exchanges += 1
+        if self.relay is not None:
+            if self.lockstep:
+                self._companion_step()
+            else:
+                self.relay.poll()
         self._advance()
 
     def finish(self) -> str:
-        return f"exchanges={self.exchanges} rejected={dict(self.rejected.counts)} touchdowns={self.plant.touchdown_speeds_m_s}"
+        relay = ""
+        if self.relay is not None:
+            r = self.relay
+            relay = f" relayed={r.relayed} waits={r.waits} mean_wait_ms={(r.waited_s / r.waits * 1e3 if r.waits else 0.0):.3f}"
+        return (f"exchanges={self.exchanges} rejected={dict(self.rejected.counts)} "
+                f"touchdowns={self.plant.touchdown_speeds_m_s}{relay}")
 
 
-def _send_sensors(px4: _Px4Link, plant: Plant, origin: tuple[float, float, float], with_gps: bool, rng) -> None:
+def sensor_noise(seed: int, step: int, release_step: int | None) -> np.random.Generator:
+    """The generator of :data:`sitl_plant.px4_hil.SENSOR_NOISE` for the plant's ``step``: one
+    per step, counted from ``release_step`` once the vehicle has been released (see :func:`_send_sensors`)."""
+    return np.random.default_rng((seed, 4560, 0, step) if release_step is None else (seed, 4560, 1, step - release_step))
+
+
+def _send_sensors(px4: _Px4Link, plant: Plant, origin: tuple[float, float, float], with_gps: bool, seed: int) -> None:
+    """HIL_SENSOR (and HIL_GPS) of the plant's step now. The noise is a function of the seed and the
+    step (counted from the release once there was one), not of how often the sensors were sent:
+    before PX4's first answer the plant sends them again at the same step as often as the wall
+    clock has it, and PX4 boots and arms in a different number of steps in each run; a run must
+    depend on neither."""
     imu = plant.imu_sample
+    rng = sensor_noise(seed, plant.k, plant.release_step)
     px4.conn.mav.hil_sensor_send(*hil_sensor(plant.time_us, imu.gyro_rad_s, imu.accel_m_s2, plant.state, origin[2], rng))
     if with_gps:
         px4.conn.mav.hil_gps_send(*hil_gps(plant.time_us, plant.state, origin))

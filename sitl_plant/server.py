@@ -324,10 +324,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--json-address", default="127.0.0.1", help="ardupilot-json: address to listen on (default 127.0.0.1)")
     parser.add_argument("--json-port", type=int, default=9002, help="ardupilot-json: UDP port ArduPilot sends to (default 9002)")
     parser.add_argument("--relay-fc", metavar="URL",
-                        help="ardupilot-json: relay ArduPilot's companion link, keeping the companion in the lockstep: "
-                             "ArduPilot's side (e.g. udpin:127.0.0.1:P for its --serial0 udpclient:127.0.0.1:P); with --relay-companion")
+                        help="ardupilot-json, px4-hil: relay the flight controller's companion link, keeping the companion in the "
+                             "lockstep: the flight controller's side (ArduPilot: udpin:127.0.0.1:P for its --serial0 "
+                             "udpclient:127.0.0.1:P; PX4: udpin:127.0.0.1:14540, its onboard link); with --relay-companion")
     parser.add_argument("--relay-companion", metavar="URL",
-                        help="ardupilot-json: the companion's side of the relayed link (e.g. udpout:127.0.0.1:Q)")
+                        help="ardupilot-json, px4-hil: the companion's side of the relayed link (e.g. udpout:127.0.0.1:Q)")
     parser.add_argument("--hil-address", default="127.0.0.1", help="px4-hil: address to listen on (default 127.0.0.1)")
     parser.add_argument("--hil-port", type=int, default=4560, help="px4-hil: TCP port PX4 connects to (default 4560)")
     parser.add_argument("--frame", choices=["+", "x"], default="+",
@@ -379,14 +380,17 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopFlag()
     install_signals(stop, log, "the plant has no reloadable settings; restart it to apply a new config")
     plant = Plant(config)
+    relay = (args.relay_fc, args.relay_companion) if args.relay_fc or args.relay_companion else None
+    if relay is not None and None in relay:
+        log.error("--relay-fc and --relay-companion go together")
+        return 2
+    if relay is not None and args.physics_backend not in ("ardupilot-json", "px4-hil"):
+        log.error("--relay-fc needs --physics-backend ardupilot-json or px4-hil (a flight controller of its own)")
+        return 2
     if args.physics_backend == "ardupilot-json":
-        relay = (args.relay_fc, args.relay_companion) if args.relay_fc or args.relay_companion else None
-        if relay is not None and None in relay:
-            log.error("--relay-fc and --relay-companion go together")
-            return 2
         backend = ArduPilotJsonBackend(plant, args.json_address, args.json_port, args.frame, relay)
     elif args.physics_backend == "px4-hil":
-        backend = Px4HilBackend(plant, args.hil_address, args.hil_port, args.frame)
+        backend = Px4HilBackend(plant, args.hil_address, args.hil_port, args.frame, relay_urls=relay)
     else:
         backend = MavlinkBackend(plant, signing)
     return serve(plant, backend, stop, args.duration, args.status_file)
