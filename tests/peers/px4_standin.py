@@ -22,11 +22,13 @@ import signal
 import socket
 import sys
 import threading
-import time
 from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
+sys.path.insert(0, str(Path(__file__).parent))
 from pymavlink import mavutil  # noqa: E402
+
+from px4_hil_peer import connect  # noqa: E402
 
 mav = mavutil.mavlink
 HOVER_U = 0.9 * 9.81 / 4 / 6.0
@@ -71,7 +73,7 @@ class Standin:
 
     def simulate(self, port: int) -> None:
         """PX4's simulator_mavlink: sensors in, actuator controls out, the onboard streams on the clock."""
-        sim = _connect(port)
+        sim = connect(port, timeout_s=30.0)
         sim.mav.heartbeat_send(mav.MAV_TYPE_QUADROTOR, mav.MAV_AUTOPILOT_PX4, 0, 0, mav.MAV_STATE_STANDBY)
         next_heartbeat_us, next_stream_us = 0, 0
         while not self.done.is_set():
@@ -97,18 +99,6 @@ class Standin:
                 self.onboard.mav.highres_imu_send(t_us, 0, 0, -9.81, MARK_ROLL_RATE, 0, 0, 0, 0, 0, 1013.0, 0, 0, 25.0, 0x3F)
                 self.onboard.mav.attitude_quaternion_send(t_us // 1000, 1, 0, 0, 0, MARK_ROLL_RATE, 0, 0)
                 next_stream_us = t_us + STREAM_US
-
-
-def _connect(port: int, timeout_s: float = 30.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=1, source_component=1,
-                                              dialect="common", retries=0)
-        except OSError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
 
 
 def main(argv: list[str]) -> int:
