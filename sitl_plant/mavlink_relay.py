@@ -149,8 +149,9 @@ class MavlinkRelay:
     def give_sample(self, time_ms: int, messages) -> None:
         """With ``samples_from_plant``: the step's IMU sample and attitude, ``messages`` as
         (pymavlink send method, arguments) from the flight controller's ids, to the companion;
-        stamped ``time_ms`` (FC clock), the stamp its answer carries. Not before it asked for them."""
-        if not self.streams_asked or self.free:
+        stamped ``time_ms`` (FC clock), the stamp its answer carries. Not before it asked for them;
+        still while it is not waited for (``free``), as its answer to one makes it waited for again."""
+        if not self.streams_asked:
             return
         for method, args in messages:
             mavlink_fastpath.send_named(self.companion, method, args)
