@@ -96,6 +96,22 @@ class RayCluster:
                 return True
         return False
 
+    def wait_for_a_start(self, node: Process, task: str, timeout_s: float) -> None:
+        """Returns as a task of the function ``task`` starts on ``node``: seen running where the
+        poll before saw none (a flight seen under way may be about to end). Ray gives the next
+        task to a worker ~3 ms after the last ends, a gap the 20 ms polls mostly miss: the start
+        seen is the node's first, or one after it idled."""
+        deadline = time.monotonic() + timeout_s
+        was_running = True
+        while True:
+            running = self.running(node, task)
+            if running and not was_running:
+                return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no {task} task started on the node in {timeout_s:.0f} s")
+            was_running = running
+            time.sleep(0.02)
+
     def kill(self, node: Process) -> None:
         """SIGKILL of a worker node and all it started, its running flights among them: a node
         lost, as a crashed host."""

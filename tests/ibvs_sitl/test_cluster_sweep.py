@@ -61,19 +61,21 @@ def test_a_20_flight_study_on_a_ray_head_and_worker_gives_the_local_pools_table_
     assert pq.read_table(table / "results.parquet").equals(pq.read_table(local_table / "results.parquet"))
 
 
+KILL_STUDY = ["case6", "--runs", "4", "--grid", "controller.k_spring=100,150", "--set", "case.duration_s=30", "--no-progress"]
+"""8 flights of 30 s (2 s wall each on an idle 2-core host, 0.5 s for the 8 s ones): a flight the
+kill takes has seconds left, not the few ms of a race."""
+
+
 @pytest.mark.parametrize("retries", [3, 0])
 def test_a_worker_killed_mid_study_loses_no_flight_and_without_retries_its_flights_are_failed_rows(cluster, tmp_path, retries):
-    worker = cluster.add_worker()  # one more worker, killed once the study is under way
-    # longer flights (8 s each), so that the kill comes well inside one
-    proc = subprocess.Popen([sys.executable, "-m", "ibvs_sitl.cli", "sweep", *STUDY, "--set", "case.duration_s=8",
-                             "--out", str(tmp_path), "--cluster", cluster.address, "--max-retries", str(retries)],
+    worker = cluster.add_worker()  # one more worker, killed as a flight starts on it
+    proc = subprocess.Popen([sys.executable, "-m", "ibvs_sitl.cli", "sweep", *KILL_STUDY, "--out", str(tmp_path),
+                             "--cluster", cluster.address, "--max-retries", str(retries)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(cluster))
     try:
-        deadline = time.monotonic() + 300
-        # mid-study (a row written) and while that worker flies one: an idle worker's loss loses nothing
-        while not (any(read_csv(f) for f in tmp_path.glob("sweep-*/results.csv")) and cluster.running(worker, "fly")):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() is not None else "no rows"
-            time.sleep(0.1)
+        # as a flight starts, not while one is seen under way: that one may end before the kill lands
+        # (CI saw it: no flight lost); an idle worker's loss loses nothing either
+        cluster.wait_for_a_start(worker, "fly", timeout_s=300)
         cluster.kill(worker)
         out, err = proc.communicate(timeout=600)
     finally:
@@ -81,7 +83,7 @@ def test_a_worker_killed_mid_study_loses_no_flight_and_without_retries_its_fligh
             proc.kill()
             proc.wait()
     rows = read_csv(next(tmp_path.glob("sweep-*/results.csv")))
-    assert sorted(r["run"] for r in rows) == list(range(20))  # the study ends with every row
+    assert sorted(r["run"] for r in rows) == list(range(8))  # the study ends with every row
     failed = [r["error"] for r in rows if r["error"]]
     if retries:
         assert proc.returncode == 0 and not failed, err
