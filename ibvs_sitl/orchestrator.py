@@ -158,6 +158,16 @@ class Observer:
         return None if released is None else released * 1e-6
 
 
+def frames_stamped_by(truth: list[dict], t_ns: int) -> int:
+    """How many frames the plant had published stamped at or before ``t_ns`` (the frames' stamps,
+    ns), read off the first truth record of a later step (a frame goes out before its step's
+    record, but a record sent while the plant holds a step may precede that step's frame): its
+    count of frames published, less those of its recent frames' stamps that are later. The last
+    record if none is later."""
+    record = next((r for r in truth if r["time_us"] * 1000 > t_ns), truth[-1])
+    return record["frames_published"] - sum(stamp > t_ns for stamp in record.get("recent_frame_stamps_ns", ()))
+
+
 def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
     """The run between the release ``t0`` and ``t_end`` (sim s) at every control step, and extras:
     ``failsafe_events``, ``saturated_steps``, ``steps`` (the step columns of the window)."""
@@ -167,6 +177,7 @@ def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Tra
         features = [f for f in obs.features if f["stamp_ns"] * 1e-9 >= t0 - 0.05]
         events = list(obs.events)
         first = next(r for r in obs.truth if r["time_us"] * 1e-6 >= t0 - 1e-9)
+        all_truth = list(obs.truth)
     steps = columns(rows)
     window = (steps["time_s"] >= t0 - 1e-9) & (steps["time_s"] <= t_end + 1e-9)
     steps = {name: values[window] for name, values in steps.items()}
@@ -175,8 +186,10 @@ def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Tra
     used = [f for f in features if "s" in f]
     used_t = np.array([f["stamp_ns"] for f in used]) * 1e-9
     held = np.array([used[max(int(np.searchsorted(used_t, x, side="right")) - 1, 0)]["s"] for x in t]) if used else np.tile(desired.s_star, (len(t), 1))
-    after = [f for f in used if t0 <= f["stamp_ns"] * 1e-9 <= t_end]
+    lo_ns, hi_ns = round(t0 * 1e9), round(t_end * 1e9)  # in integer ns, as the stamps: the release frame is at t0 exactly
+    after = [f for f in used if lo_ns <= f["stamp_ns"] <= hi_ns]
     last = truth[-1]
+    taken = frames_stamped_by(all_truth, hi_ns) - frames_stamped_by(all_truth, lo_ns - 1)
     position = steps["position_enu_m"]
     run = Trajectory(
         time_s=t - t0, position_m=position, quat=steps["quat_enu_flu"], features=held,
@@ -185,8 +198,8 @@ def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Tra
         image_points=np.array([f["points"] for f in after]), s_star=desired.s_star,
         goal_position_m=np.array(case.goal.position_m), goal_yaw_rad=case.goal.yaw_rad,
         control_steps=last["setpoints_received"] - first["setpoints_received"],
-        frames_taken=last["frames_published"] - first["frames_published"],
-        frames_dropped=(last["frames_published"] - first["frames_published"]) - len(after),
+        frames_taken=taken,
+        frames_dropped=taken - len(after),
         diverged=not (last["armed"] and np.all(np.isfinite(position)) and np.abs(position).max() < 1e3),
     )
     failsafes = [f"{e['time_us'] * 1e-6 - t0:.3f} s: {e['text']}" for e in events

@@ -12,6 +12,7 @@ events (``<ns>/plant/events``) and every physics step (``<ns>/truth/steps``, bat
 from __future__ import annotations
 
 import json
+from collections import deque
 
 import zenoh
 
@@ -23,6 +24,11 @@ from sitl_plant.plant import Plant
 from sitl_plant.step_record import encode_rows
 
 __all__ = ["CameraPublisher"]
+
+RECENT_FRAMES = 16
+"""Each truth record carries the stamps of the last this many frames published, beside their count:
+how many frames were out by any time can be read off the first record after it, even where Zenoh
+dropped records in between (16 frames are 0.27 s at 60 Hz, many truth periods)."""
 
 
 class CameraPublisher:
@@ -50,6 +56,9 @@ class CameraPublisher:
         self.events = session.declare_publisher(topics.plant_events(ns), encoding=json_encoding)
         self.steps = session.declare_publisher(topics.truth_steps(ns), encoding=zenoh.Encoding("application/octet-stream"))
         self.rows: list[list[float]] = []
+        self.frames_published = 0
+        self.recent_stamps_ns: deque[int] = deque(maxlen=RECENT_FRAMES)
+        self._last_seq: int | None = None
         cam = config.camera
         self.camera_info = CameraInfo(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px,
                                       cam.distortion_model, cam.distortion)
@@ -62,8 +71,14 @@ class CameraPublisher:
         return self.image.matching_status.matching
 
     def publish_frame(self, frame) -> None:
+        """Frame and intrinsics out; a frame sent again (the lockstep pacer resends a step's frame
+        until the companion subscribes) is counted once."""
         self.image.put(self.stream.encode(frame.image, frame.stamp_ns, frame.seq, self.jpeg_quality))
         self.info.put(self.info_payload or self.stream.encode_info(self.camera_info, frame.stamp_ns))
+        if frame.seq != self._last_seq:
+            self._last_seq = frame.seq
+            self.frames_published += 1
+            self.recent_stamps_ns.append(frame.stamp_ns)
 
     def publish_truth(self, plant: Plant) -> None:
         s = plant.state
@@ -72,7 +87,8 @@ class CameraPublisher:
             "quat_enu_flu": s.quat.tolist(), "omega_flu_rad_s": s.omega_rad_s.tolist(), "armed": plant.fc.armed,
             "mode": plant.fc.mode.value, "on_ground": bool(plant.on_ground), "touchdown_speeds_m_s": plant.touchdown_speeds_m_s,
             "thrust_n": plant.last_thrust_n, "torque_nm": list(map(float, plant.last_torque_nm)),
-            "saturated_steps": plant.saturated_steps, "frames_published": plant.frame_seq,
+            "saturated_steps": plant.saturated_steps, "frames_published": self.frames_published,
+            "recent_frame_stamps_ns": list(self.recent_stamps_ns),
             "setpoints_received": plant.fc.setpoints_received, "failsafe_count": plant.fc.failsafe_count,
             "release_time_us": plant.release_time_us,
         }).encode())

@@ -32,31 +32,34 @@ def _build(tmp_path: Path) -> Path:
     return build
 
 
-def _fly(tmp_path: Path, build: Path, *extra: str) -> tuple[dict, str]:
+def _fly(tmp_path: Path, build: Path, *extra: str) -> tuple[dict, str, dict]:
     proc = subprocess.run([sys.executable, "-m", "ibvs_sitl.cli", "run", "case1", "--px4-build", str(build),
                            "--duration", "2", "--json", "--no-progress", *extra, "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    folder = Path(json.loads(proc.stdout)["run_folder"])
+    summary = json.loads(proc.stdout)
+    folder = Path(summary["run_folder"])
     return (json.loads((folder / "px4" / "instance" / "standin.json").read_text()),
-            (folder / "plant.log").read_text() + (folder / "companion.log").read_text())
+            (folder / "plant.log").read_text() + (folder / "companion.log").read_text(), summary)
 
 
 def test_each_setpoint_is_read_by_px4_before_its_next_step_and_two_runs_agree(tmp_path):
     build = _build(tmp_path)
-    first, logs = _fly(tmp_path / "1", build)
-    second, _ = _fly(tmp_path / "2", build)
+    first, logs, summary = _fly(tmp_path / "1", build)
+    second, _, _ = _fly(tmp_path / "2", build)
     assert first["answered_late"] == 0 and first["answered_in_time"] >= 250 * 2  # 250 Hz for 2 s and more
     for stamp_ms, read_at_us, *_ in first["setpoints"]:
         assert read_at_us // 1000 == stamp_ms  # read while PX4's clock was still at its sample's step
     assert first["timesyncs"] >= first["answered_in_time"]  # the barrier after each answer
     assert "replaced" in logs and "'replaced': 0," not in logs  # PX4's own samples stayed in the plant
     assert "1.0" not in {f"{s[4]:.1f}" for s in first["setpoints"]}  # nor did its marked roll rate steer anything
+    # every frame of the 2 s from the release, the one at the release too, was used, and counted once
+    assert summary["frames_used"] == summary["frames_published"] == 2 * 30 + 1, summary
     n = min(len(first["setpoints"]), len(second["setpoints"]))  # a run ends when the observer has seen its time
     assert n >= 250 * 2 and first["setpoints"][:n] == second["setpoints"][:n]  # values and the clock each was read at
 
 
 def test_realtime_still_flies_with_the_companion_on_px4s_link_directly(tmp_path):
-    record, logs = _fly(tmp_path, _build(tmp_path), "--realtime")
+    record, logs, _ = _fly(tmp_path, _build(tmp_path), "--realtime")
     assert record["answered_in_time"] + record["answered_late"] >= 250  # the companion answered PX4's own samples
     assert "relayed" not in logs
