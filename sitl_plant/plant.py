@@ -76,6 +76,7 @@ class Plant:
         self.last_saturated = False
         self._image_every = max(1, int(round(config.sensing.image_period_s / self.step_s)))
         self._frames_from_k = 0  # the step the camera's frame clock counts from
+        self._frames_from_seq = 0  # the frame its noise counts from
         sensing = config.sensing
         self.attitude_error = AttitudeError(sensing.attitude_bias_deg, sensing.attitude_noise_deg,
                                             sensing.attitude_noise_time_s, self.step_s, config.seed)
@@ -174,12 +175,14 @@ class Plant:
     def render(self) -> Frame:
         """The camera frame of the current step (the next in sequence); its noise is drawn from
         (seed, seq) alone (the key (seed, seq, 0), which every recorded run used), so a run's frames
-        do not depend on how fast its peers are."""
+        do not depend on how fast its peers are. Under an external flight controller the sequence
+        and the lighting's clock count from the release, as the frame clock does."""
         seq = self.frame_seq
-        rng = np.random.default_rng((self.config.seed, seq, 0)) if self.renderer.settings.noisy else None
+        key = (self.config.seed, seq - self._frames_from_seq, 0)
+        rng = np.random.default_rng(key) if self.renderer.settings.noisy else None
         s, exposure = self.state, self.auto_exposure
-        img = self.renderer.render(s.position_m, s.quat, rng, s.velocity_m_s, s.omega_rad_s, self.time_s,
-                                   exposure.gain if exposure is not None else 1.0)
+        img = self.renderer.render(s.position_m, s.quat, rng, s.velocity_m_s, s.omega_rad_s,
+                                   self.time_s - self._frames_from_k * self.step_s, exposure.gain if exposure is not None else 1.0)
         self.frame_seq += 1
         if exposure is not None:
             exposure.meter(img)
@@ -219,11 +222,14 @@ class Plant:
         weight at the start, as Case 1's descent from 5.5 m does). The camera's frame clock starts
         again at this step, so a frame of the still vehicle is due now: a real flight stack's boot
         and arming take a different number of steps in each run, and the frames must keep their
-        phase to the release, not to the start, for two runs to see the same flight."""
+        phase to the release, not to the start, for two runs to see the same flight (so do the
+        frames' noise, lighting and auto exposure: :meth:`render`)."""
         if self.held and thrust_n >= _SPUN_UP_SHARE * self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2:
             self.fc.armed = True  # the external flight controller's, as far as the truth record can tell
             self._release()
-            self._frames_from_k = self.k
+            self._frames_from_k, self._frames_from_seq = self.k, self.frame_seq
+            if self.auto_exposure is not None:  # metering starts again too: its target is the release frame's mean
+                self.auto_exposure = AutoExposure(self.auto_exposure.speed)
 
     def _release(self) -> None:
         self.held = False

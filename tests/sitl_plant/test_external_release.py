@@ -1,8 +1,9 @@
 """Under an external flight controller (ArduPilot's JSON interface, PX4's HIL) a flight is measured
 from the release, and a real flight stack boots and arms in a different number of steps in each
-run. The camera's frame clock and the noise of PX4's sensors count from the release, so two runs
-released after boots of different lengths see the same flight."""
+run. The camera's frame clock, its frames' noise and lighting, and the noise of PX4's sensors count
+from the release, so two runs released after boots of different lengths see the same flight."""
 
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from sitl_plant.plant import Plant
 from sitl_plant.px4_hil_backend import sensor_noise
 
 CASE1 = Path(__file__).parents[2] / "configs" / "cases" / "case1.toml"
+CASE1_TAGS = CASE1.with_name("case1-tags.toml")  # shot and read noise, auto exposure
 HOVER_N = 0.9 * 9.81
 
 
@@ -50,3 +52,27 @@ def test_px4s_sensor_noise_repeats_per_step_from_the_release_and_differs_between
     after_long_boot = sensor_noise(1, 1234 + 10, 1234).normal(size=3)
     np.testing.assert_array_equal(after_short_boot, after_long_boot)
     assert not np.array_equal(sensor_noise(2, 47, 37).normal(size=3), after_short_boot)  # the seed matters
+
+
+def _frames_after_release(boot_steps: int, frames: int = 3) -> list[np.ndarray]:
+    """A noisy camera's first ``frames`` images from the release, frames taken during the boot too."""
+    plant = Plant(load_plant_config(None, CASE1_TAGS, {"render": tomllib.loads(CASE1_TAGS.read_text())["render"]}))
+    assert plant.renderer.settings.noisy and plant.auto_exposure is not None
+    for _ in range(boot_steps):
+        if plant.frame_due():
+            plant.render()
+        plant.advance_external(0.05 * HOVER_N, np.zeros(3))
+    images = []
+    while len(images) < frames:
+        plant.release_if_spun_up(0.9 * HOVER_N)
+        if plant.frame_due():
+            images.append(plant.render().image)
+        plant.advance_external(0.9 * HOVER_N, np.zeros(3))
+    return images
+
+
+def test_a_noisy_cameras_frames_from_the_release_do_not_depend_on_the_boot():
+    early, late = _frames_after_release(37), _frames_after_release(1234)
+    for a, b in zip(early, late):
+        np.testing.assert_array_equal(a, b)  # shot and read noise, exposure and all
+    assert not np.array_equal(early[0], early[1])  # the noise differs from frame to frame
