@@ -165,7 +165,7 @@ def frames_stamped_by(truth: list[dict], t_ns: int) -> int:
     count of frames published, less those of its recent frames' stamps that are later. The last
     record if none is later."""
     record = next((r for r in truth if r["time_us"] * 1000 > t_ns), truth[-1])
-    return record["frames_published"] - sum(stamp > t_ns for stamp in record.get("recent_frame_stamps_ns", ()))
+    return record["frames_published"] - sum(stamp > t_ns for stamp in record["recent_frame_stamps_ns"])
 
 
 def _trajectory(case: Case, obs: Observer, t0: float, t_end: float) -> tuple[Trajectory, dict]:
